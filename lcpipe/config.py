@@ -2,9 +2,10 @@
 
 Every field is declared with :func:`param`, which carries its documentation (with units) and its
 allowed range. :func:`parse` walks a dataclass type and a raw mapping together and raises a
-:class:`~lcpipe.errors.ConfigError` naming the file, the dotted key and the bad value for an unknown
-key, a wrong type or an out-of-range value. Dotted overrides (``traffic.departure_interval_s=[4,8]``)
-are applied to the raw mapping before validation, so they are checked exactly like file values.
+:class:`~lcpipe.errors.ConfigError` naming the file, the dotted key and the bad value for an
+unknown key, a wrong type or an out-of-range value. Dotted overrides
+(``traffic.departure_interval_s=[4,8]``) are applied to the raw mapping before validation, so
+they are checked exactly like file values.
 
 This module holds the machinery and the scenario (simulator) config; the training and evaluation
 configs are declared beside their stages with the same machinery.
@@ -14,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import tomllib
 import types
@@ -131,7 +133,7 @@ class LaneChangeConfig:
         5.0, "minimum time after a manoeuvre before a vehicle is commanded again [s]", lo=0.0
     )
     road_end_margin_m: float = param(
-        150.0, "no command is issued within this distance of the road end [m]", lo=0.0
+        200.0, "no command is issued nor manoeuvre started this close to the road end [m]", lo=0.0
     )
     gap_max_accel_mps2: float = param(
         1.5, "gap acceptance: acceleration allowed to absorb a speed difference [m/s^2]", lo=0.01
@@ -158,7 +160,10 @@ class LaneChangeConfig:
 
 @dataclasses.dataclass(frozen=True)
 class RewardConfig:
-    """Per-step reward weights, paper eqs. (3)-(5): r = -w_acce|a_yaw| - w_rate|w_yaw| - w_time|dd|."""
+    """Per-step reward weights, paper eqs. (3)-(5).
+
+    r = −w_acce·|a_yaw| − w_rate·|ω_yaw| − w_time·|Δd_lat|
+    """
 
     w_acce: float = param(1.0, "weight of |yaw acceleration| [1/(rad/s^2)]", lo=0.0)
     w_rate: float = param(1.0, "weight of |yaw rate| [1/(rad/s)]", lo=0.0)
@@ -169,10 +174,16 @@ class RewardConfig:
 class ControllerConfig:
     """Gains of the baseline lateral controllers (cascade: lateral offset → heading → yaw rate)."""
 
-    lateral_gain_per_s: float = param(0.6, "lateral velocity per metre of lateral error [1/s]", lo=0)
-    lateral_speed_max_mps: float = param(1.2, "cap on the commanded lateral velocity [m/s]", lo=0.01)
+    lateral_gain_per_s: float = param(
+        0.6, "lateral velocity per metre of lateral error [1/s]", lo=0
+    )
+    lateral_speed_max_mps: float = param(
+        1.2, "cap on the commanded lateral velocity [m/s]", lo=0.01
+    )
     heading_gain_per_s: float = param(1.2, "yaw rate per radian of heading error [1/s]", lo=0.0)
-    yaw_rate_gain_per_s: float = param(3.0, "yaw acceleration per rad/s of yaw-rate error [1/s]", lo=0)
+    yaw_rate_gain_per_s: float = param(
+        3.0, "yaw acceleration per rad/s of yaw-rate error [1/s]", lo=0
+    )
     lateral_accel_max_mps2: float = param(
         2.0, "cap on the commanded lateral acceleration v·(yaw rate) [m/s^2]", lo=0.01
     )
@@ -201,7 +212,7 @@ class RunConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioConfig:
-    """Everything that defines a simulated scenario; the resolved form is hashed into every shard."""
+    """Everything that defines a simulated scenario; its resolved form is hashed into each shard."""
 
     run: RunConfig = RunConfig()
     road: RoadConfig = RoadConfig()
@@ -256,7 +267,7 @@ def _parse_value(tp: Any, value: Any, source: str, key: str, meta: Mapping[str, 
         items = tuple(
             _parse_value(a, v, source, key, meta) for a, v in zip(args, value, strict=True)
         )
-        if meta.get("ordered") and any(a > b for a, b in zip(items, items[1:], strict=False)):
+        if meta.get("ordered") and any(a > b for a, b in itertools.pairwise(items)):
             raise _fail(source, key, list(value), "lower bound must not exceed upper bound")
         return items
     if tp is bool:

@@ -1,0 +1,1 @@
+"""The simulator stage: a vectorized highway (numpy only in the physics modules)."""

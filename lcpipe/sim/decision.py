@@ -1,0 +1,70 @@
+"""Decision module: which vehicles are commanded to change lanes, and to which adjacent lane.
+
+Only commanded vehicles change lanes. ``random`` commands each eligible vehicle with probability
+1 − exp(−rate·dt) per step (a Poisson process) toward a random adjacent lane; ``pass_slower``
+commands a vehicle whose leader, within the look-ahead gap, is slower than its own desired speed by
+the margin, toward the left lane (the right one from the leftmost lane). Eligible: lane keeping,
+cool-down over, not within the road-end margin nor the first 50 m (the departure zone).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from lcpipe.config import LaneChangeConfig
+from lcpipe.data.schemas import EventKind
+from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
+from lcpipe.sim.road import Road
+from lcpipe.sim.vehicles import LaneChangeStatus, Vehicles
+
+DEPARTURE_ZONE_M = 50.0
+
+
+def issue_commands(
+    veh: Vehicles,
+    road: Road,
+    index: LaneIndex,
+    rng: np.random.Generator,
+    cfg: LaneChangeConfig,
+    dt_s: float,
+    events: Any,
+    vehicle_length_m: float,
+) -> None:
+    """Put newly commanded vehicles into WAITING with their target lane (in place)."""
+    if road.n_lanes < 2:
+        return
+    eligible = np.flatnonzero(
+        (veh.status == LaneChangeStatus.KEEPING)
+        & (veh.timer_s <= 0.0)
+        & ~veh.remove
+        & (veh.s_m > DEPARTURE_ZONE_M)
+        & (veh.s_m < road.length_m - cfg.road_end_margin_m)
+    )
+    if len(eligible) == 0:
+        return
+    lane = road.lane_of(veh.d_m[eligible])
+    if cfg.decision == "random":
+        p = 1.0 - np.exp(-cfg.command_rate_per_s * dt_s)
+        chosen = rng.random(len(eligible)) < p
+        left = rng.random(len(eligible)) < 0.5
+    else:
+        s = veh.s_m[eligible]
+        lead = index.leader(veh.world[eligible], lane, s)
+        gap = gap_to(lead, veh.s_m, s, vehicle_length_m, ahead=True)
+        lead_speed = value_of(lead, veh.speed_mps, np.inf)
+        chosen = (gap < cfg.pass_lookahead_m) & (
+            lead_speed < veh.desired_speed_mps[eligible] - cfg.pass_speed_margin_mps
+        )
+        left = np.ones(len(eligible), dtype=bool)
+    target = np.where(left, lane + 1, lane - 1)
+    target = np.where(target >= road.n_lanes, lane - 1, target)
+    target = np.where(target < 0, lane + 1, target)
+    which, target = eligible[chosen], target[chosen]
+    veh.status[which] = LaneChangeStatus.WAITING
+    veh.origin_lane[which] = lane[chosen]
+    veh.target_lane[which] = target
+    veh.timer_s[which] = cfg.command_wait_s
+    veh.rejected_logged[which] = False
+    events.add(EventKind.COMMANDED, veh, which)

@@ -56,7 +56,11 @@ class Road:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World (x, y, yaw) of Frenet (s, d, heading relative to the lane)."""
         if self.straight:
-            return np.asarray(s_m, dtype=np.float64), np.asarray(d_m, dtype=np.float64), heading_rad
+            return (
+                np.array(s_m, dtype=np.float64),
+                np.array(d_m, dtype=np.float64),
+                np.array(heading_rad, dtype=np.float64),
+            )
         psi = np.interp(s_m, self._grid_s, self._grid_psi)
         x = np.interp(s_m, self._grid_s, self._grid_x) - d_m * np.sin(psi)
         y = np.interp(s_m, self._grid_s, self._grid_y) + d_m * np.cos(psi)

@@ -428,22 +428,23 @@ class Simulator:
     def _traffic_fields(self, accel: np.ndarray) -> dict[str, np.ndarray]:
         v = self.veh
         x, y, yaw = self.road.to_world(v.s_m, v.d_m, v.heading_rad)
+        # Copies: the record must not alias state arrays that the integration updates in place.
         return {
-            "world": v.world,
-            "vehicle_id": v.vehicle_id,
+            "world": v.world.copy(),
+            "vehicle_id": v.vehicle_id.copy(),
             "lane": self.road.lane_of(v.d_m),
-            "target_lane": v.target_lane,
-            "lc_status": v.status,
-            "s_m": v.s_m,
-            "d_m": v.d_m,
+            "target_lane": v.target_lane.copy(),
+            "lc_status": v.status.copy(),
+            "s_m": v.s_m.copy(),
+            "d_m": v.d_m.copy(),
             "x_m": x,
             "y_m": y,
             "yaw_rad": yaw,
-            "heading_rad": v.heading_rad,
-            "speed_mps": v.speed_mps,
+            "heading_rad": v.heading_rad.copy(),
+            "speed_mps": v.speed_mps.copy(),
             "accel_mps2": accel,
-            "yaw_rate_radps": v.yaw_rate_radps,
-            "desired_speed_mps": v.desired_speed_mps,
+            "yaw_rate_radps": v.yaw_rate_radps.copy(),
+            "desired_speed_mps": v.desired_speed_mps.copy(),
         }
 
     # -- H. integration and rewards ------------------------------------------------------------

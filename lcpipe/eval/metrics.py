@@ -7,7 +7,8 @@ arrays or a ``pyarrow.Table``): one row per lane-changing vehicle per step. An *
 of rows sharing ``episode_id`` (and ``shard`` when that column is present, so rows of several shards
 can be concatenated); within an episode rows are ordered by ``step_index``. The row with ``final``
 set is the state after the episode's last action (its action and rewards are 0); the outcome flags
-(``terminated``, ``truncated``, ``aborted``, ``collided``) are set on the last action row.
+(``terminated``, ``truncated``, ``aborted``, ``collided``) may be set on the last action row or on
+the final row (lcpipe.sim sets them on the final row): a flag on any row of an episode counts.
 
 Definitions (one of each, used everywhere in lcpipe)
 ---------------------------------------------------
@@ -15,7 +16,11 @@ Outcome
     ``collided`` if any row has ``collided``; else ``aborted`` if any row has ``aborted``; else
     ``completed`` if any row has ``terminated``; else ``truncated`` if any row has ``truncated``;
     else ``unfinished`` (the log ended while the manoeuvre was still running; such episodes are
-    excluded from every rate and mean and only counted).
+    excluded from every rate and mean and only counted). The simulator closes a shard by
+    truncating every running manoeuvre, so a truncated episode whose last row is at the last
+    ``time_s`` of its shard (of all rows without a ``shard`` column) is also ``unfinished``:
+    it was cut by the end of the log, not by the time limit or the road end
+    (``censor_log_end=False`` keeps it truncated).
 Duration
     ``time_s`` of the last row minus ``time_s`` of the first, i.e. (number of actions) x dt.
 Returns, paper eq. (6)
@@ -346,13 +351,15 @@ def episode_metrics(
     *,
     dt_s: float | None = None,
     kind: int | None = 0,
+    censor_log_end: bool = True,
     cfg: MetricsConfig | None = None,
 ) -> dict[str, np.ndarray]:
     """One entry per episode: identity, outcome, duration, returns (eq. 6) and comfort metrics.
 
     ``rows`` are agent rows (see the module docstring); ``dt_s`` is the step, inferred from
     ``time_s`` when None; ``kind`` keeps the episodes of that kind (0: lane changes, 1: returns
-    after an abort; None keeps all). Episodes are ordered by (shard, episode_id). Columns:
+    after an abort; None keeps all); ``censor_log_end`` counts truncations at the end of a
+    shard's log as unfinished. Episodes are ordered by (shard, episode_id). Columns:
 
     ``episode_id``, [``shard``, ``world``, ``vehicle_id``, ``target_lane``, ``origin_lane`` when
     in the rows], ``kind``, ``start_time_s``, ``n_steps`` (actions taken), ``outcome`` (one of
@@ -391,6 +398,17 @@ def episode_metrics(
     aborted = eps.any(eps.sorted(columns["aborted"])) & ~collided
     completed = eps.any(eps.sorted(columns["terminated"])) & ~collided & ~aborted
     truncated = eps.any(eps.sorted(columns["truncated"])) & ~collided & ~aborted & ~completed
+    if censor_log_end and "time_s" in columns:
+        t_all = np.asarray(columns["time_s"], dtype=np.float64)
+        t_last = eps.last(t_all)
+        if "shard" in columns:
+            shards, inverse = np.unique(np.asarray(columns["shard"]), return_inverse=True)
+            log_end = np.full(len(shards), -np.inf)
+            np.maximum.at(log_end, inverse, t_all)
+            episode_log_end = log_end[np.searchsorted(shards, eps.first(columns["shard"]))]
+        else:
+            episode_log_end = np.full(len(eps.starts), t_all.max())
+        truncated &= t_last < episode_log_end - 0.5 * dt
     outcome = np.full(len(eps.starts), "unfinished", dtype="<U10")
     for name, flag in (
         ("truncated", truncated),

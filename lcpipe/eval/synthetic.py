@@ -65,12 +65,14 @@ def lane_change_rows(
     w_acce: float = 1.0,
     w_rate: float = 1.0,
     w_time: float = 0.05,
+    flags_on_final: bool = True,
 ) -> dict[str, np.ndarray]:
     """Agent rows of one episode whose lateral offset d follows ``profile`` sampled every dt.
 
     ``profile`` is (d, d', d'', d''') sampled at t = 0, dt, ..., N dt (see :func:`quintic_profile`).
-    ``outcome`` is one of completed, collided, aborted, truncated (flags on the last action row
-    and a ``final`` row) or unfinished (no flags, no final row: the log ended mid-manoeuvre).
+    ``outcome`` is one of completed, collided, aborted, truncated (outcome flags, and a ``final``
+    row) or unfinished (no flags, no final row: the log ended mid-manoeuvre). The flags go on the
+    final row as lcpipe.sim logs them, or on the last action row with ``flags_on_final=False``.
     """
     d, d1, d2, d3 = (np.asarray(p, dtype=np.float64) for p in profile)
     n = len(d)
@@ -96,7 +98,7 @@ def lane_change_rows(
     flags = {
         name: np.zeros(n, dtype=bool) for name in ("terminated", "truncated", "aborted", "collided")
     }
-    last_action = n - 2 if outcome != "unfinished" else None
+    last_action = (n - 1 if flags_on_final else n - 2) if outcome != "unfinished" else None
     if last_action is not None and last_action >= 0:
         if outcome == "completed":
             flags["terminated"][last_action] = True

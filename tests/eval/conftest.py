@@ -30,7 +30,8 @@ def outcome_rows() -> dict[str, np.ndarray]:
         lane_change_rows(partial, episode_id=11, vehicle_id=2, outcome="aborted"),
         lane_change_rows(partial, episode_id=12, vehicle_id=3, outcome="collided"),
         lane_change_rows(partial, episode_id=13, vehicle_id=4, outcome="truncated"),
-        lane_change_rows(partial, episode_id=14, vehicle_id=5, outcome="unfinished"),
+        # Still running when the log ends, 0.5 s after the others have ended.
+        lane_change_rows(partial, episode_id=14, vehicle_id=5, outcome="unfinished", start_step=5),
     ]
     rows = concat_columns(episodes)
     order = np.lexsort((rows["vehicle_id"], rows["step"]))  # time order, vehicles interleaved

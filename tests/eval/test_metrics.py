@@ -133,6 +133,28 @@ def test_outcomes_are_classified(outcome_rows: dict[str, np.ndarray]) -> None:
     assert not m["completed_within_5s"][1:].any()
 
 
+@pytest.mark.parametrize("outcome", ["completed", "collided", "aborted", "truncated"])
+def test_flags_on_final_row_or_last_action_row(outcome: str) -> None:
+    for on_final in (True, False):
+        rows = quintic_lane_change(3.0, outcome=outcome, flags_on_final=on_final)
+        m = episode_metrics(rows, censor_log_end=False)
+        assert m["outcome"].tolist() == [outcome]
+
+
+def test_truncation_by_the_end_of_the_log_is_unfinished() -> None:
+    t = np.arange(31) * 0.1
+    partial = quintic_profile(t, (0.0, 3.0), (0.5 * 3.75, 1.0 * 3.75))
+    early = lane_change_rows(partial, episode_id=1, outcome="truncated")
+    at_end = lane_change_rows(partial, episode_id=2, outcome="truncated", start_step=10)
+    rows = concat_columns([early, at_end])
+    assert episode_metrics(rows)["outcome"].tolist() == ["truncated", "unfinished"]
+    kept = episode_metrics(rows, censor_log_end=False)
+    assert kept["outcome"].tolist() == ["truncated", "truncated"]
+    # The log end is per shard when rows carry a shard column.
+    rows["shard"] = np.repeat([0, 1], len(t))
+    assert episode_metrics(rows)["outcome"].tolist() == ["unfinished", "unfinished"]
+
+
 def test_row_order_does_not_matter(outcome_rows: dict[str, np.ndarray]) -> None:
     perm = np.random.default_rng(3).permutation(len(outcome_rows["step"]))
     shuffled = {k: v[perm] for k, v in outcome_rows.items()}

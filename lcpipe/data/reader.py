@@ -1,0 +1,677 @@
+"""Fast shard reader: MCAP records parsed by hand, packed fields gathered with numpy.
+
+:func:`read_shard` returns every requested topic as columns (one numpy array per repeated field,
+concatenated over all messages in log order, plus per-row ``step`` and ``time_s`` broadcast from
+the message scalars).
+
+Two paths:
+
+* **Indexed** (the file has a valid footer and summary, CRC-checked): walk the chunk index,
+  read and decompress only the chunks that hold a requested channel, check each chunk's CRC.
+* **Recovery** (no footer — a killed writer — or a corrupt summary): a linear scan from the start
+  recovering every message of every complete chunk whose CRC holds. A record whose header makes no
+  sense (a flipped bit in a length) is skipped by searching for the next chunk header.
+
+Neither path raises on a truncated or corrupt shard: lost chunks are skipped, ``recovered`` is set
+and ``warning`` says how many messages per topic were recovered and how many bytes were
+unreadable. :class:`~lcpipe.errors.DataFormatError` is raised only for a file that is not an
+lcpipe shard at all, or one of an unknown format version.
+
+MCAP record layout (https://mcap.dev/spec): ``opcode u8, length u64, body``, little-endian;
+strings are ``u32 length + UTF-8``; maps are ``u32 byte length + entries``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import mmap
+import os
+import struct
+import zlib
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import numpy as np
+import zstandard
+
+from lcpipe.errors import DataFormatError
+
+from .encode import decode_column
+from .schemas import FORMAT_VERSION, TOPICS, FieldSpec, MessageSpec, empty_columns
+from .writer import CHANNEL_IDS, SHARD_METADATA, SUMMARY_METADATA
+
+log = logging.getLogger(__name__)
+
+MAGIC = b"\x89MCAP0\r\n"
+OP_HEADER = 0x01
+OP_FOOTER = 0x02
+OP_SCHEMA = 0x03
+OP_CHANNEL = 0x04
+OP_MESSAGE = 0x05
+OP_CHUNK = 0x06
+OP_MESSAGE_INDEX = 0x07
+OP_CHUNK_INDEX = 0x08
+OP_ATTACHMENT = 0x09
+OP_ATTACHMENT_INDEX = 0x0A
+OP_STATISTICS = 0x0B
+OP_METADATA = 0x0C
+OP_METADATA_INDEX = 0x0D
+OP_SUMMARY_OFFSET = 0x0E
+OP_DATA_END = 0x0F
+_KNOWN_OPCODES = frozenset(range(0x01, 0x10))
+_FOOTER_SIZE = 9 + 20  # opcode, length, summary_start, summary_offset_start, summary_crc
+_ZSTD_SIGNATURE = b"\x04\x00\x00\x00zstd"  # compression string of a zstd chunk
+_ZSTD_SIGNATURE_OFFSET = 9 + 8 + 8 + 8 + 4  # from the chunk record's opcode
+
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_F64 = struct.Struct("<d")
+_RECORD_HEADER = struct.Struct("<BQ")
+_CHUNK_HEADER = struct.Struct("<QQQI")
+_MESSAGE_HEADER = struct.Struct("<HIQQ")
+
+
+@dataclasses.dataclass
+class ShardData:
+    """What :func:`read_shard` found in one shard file."""
+
+    path: Path
+    #: topic → column name → array (repeated fields plus per-row ``step`` and ``time_s``).
+    columns: dict[str, dict[str, np.ndarray]]
+    #: the ``lcpipe.shard`` metadata record ({} if it could not be recovered).
+    metadata: dict[str, str]
+    #: the ``lcpipe.shard_summary`` record, or None if the file has none (killed writer).
+    summary: dict[str, str] | None
+    #: the writer finished cleanly and every chunk read was intact.
+    complete: bool
+    #: messages decoded per requested topic.
+    messages_read: dict[str, int]
+    #: the file was truncated or corrupt and what could be read was recovered.
+    recovered: bool
+    #: one line naming the file, what was recovered and what was lost; None if nothing was lost.
+    warning: str | None
+    #: bytes that could not be read (failed chunks, truncated tail).
+    bytes_unreadable: int = 0
+    #: messages found per topic in the chunks read (all topics, decoded or not).
+    messages_found: dict[str, int] = dataclasses.field(default_factory=dict)
+    #: chunks skipped because they failed their CRC or could not be decompressed.
+    bad_chunks: int = 0
+
+
+# -----------------------------------------------------------------------------------------------
+# Message decoding: walk the tags of each message, gather each field's payloads, decode at once
+# -----------------------------------------------------------------------------------------------
+
+
+class _MalformedError(Exception):
+    """A record or message that does not parse (turned into DataFormatError with the path)."""
+
+
+def _varint(buf: bytes, pos: int) -> tuple[int, int]:
+    result = 0
+    shift = 0
+    while True:
+        b = buf[pos]
+        pos += 1
+        result |= (b & 0x7F) << shift
+        if b < 0x80:
+            return result, pos
+        shift += 7
+        if shift > 63:
+            raise _MalformedError("varint longer than 10 bytes")
+
+
+class _TopicColumns:
+    """Gathers the packed payloads of one topic's messages; :meth:`finish` decodes them."""
+
+    def __init__(self, spec: MessageSpec) -> None:
+        self.spec = spec
+        self.cols = spec.columns
+        self.index = {f.number: i for i, f in enumerate(self.cols)}
+        self.slices: list[list[memoryview]] = [[] for _ in self.cols]
+        self.lengths: list[list[int]] = [[] for _ in self.cols]
+        self.steps: list[int] = []
+        self.times: list[float] = []
+
+    def add(self, buf: bytes, view: memoryview, pos: int, end: int) -> None:
+        """Walk one message ``buf[pos:end]``."""
+        index = self.index
+        step = 0
+        time_s = 0.0
+        found: dict[int, tuple[int, int]] = {}
+        while pos < end:
+            tag = buf[pos]
+            pos += 1
+            if tag >= 0x80:
+                tag, pos = _varint(buf, pos - 1)
+            wire = tag & 7
+            if wire == 2:
+                length = buf[pos]
+                pos += 1
+                if length >= 0x80:
+                    length, pos = _varint(buf, pos - 1)
+                stop = pos + length
+                if stop > end:
+                    raise _MalformedError("field runs past the end of its message")
+                i = index.get(tag >> 3)
+                if i is not None:
+                    if i in found:
+                        raise _MalformedError(f"field {self.cols[i].name} occurs twice")
+                    found[i] = (pos, stop)
+                pos = stop
+            elif wire == 1:
+                if tag >> 3 == 2:
+                    time_s = _F64.unpack_from(buf, pos)[0]
+                pos += 8
+            elif wire == 0:
+                value, pos = _varint(buf, pos)
+                number = tag >> 3
+                if number == 1:
+                    step = value
+                elif number in index:
+                    raise _MalformedError(f"field {self.cols[index[number]].name} is not packed")
+            elif wire == 5:
+                pos += 4
+            else:
+                raise _MalformedError(f"unsupported wire type {wire}")
+        if pos != end:
+            raise _MalformedError("message ends inside a field")
+        self.steps.append(step)
+        self.times.append(time_s)
+        slices = self.slices
+        lengths = self.lengths
+        for i in range(len(self.cols)):
+            span = found.get(i)
+            if span is None:
+                lengths[i].append(0)
+            else:
+                slices[i].append(view[span[0] : span[1]])
+                lengths[i].append(span[1] - span[0])
+
+    @staticmethod
+    def _count_cost(f: FieldSpec) -> int:
+        return 0 if f.type.wire_type != 0 else 1 if f.proto_type == "bool" else 2
+
+    @staticmethod
+    def _counts(
+        f: FieldSpec, payload: bytearray, column: np.ndarray, lengths: list[int]
+    ) -> np.ndarray:
+        """Rows per message of field ``f`` from its per-message payload byte lengths."""
+        n = np.asarray(lengths, dtype=np.int64)
+        if f.type.wire_type != 0:
+            return n // f.dtype.itemsize
+        if len(payload) == column.size:  # every varint one byte
+            return n
+        term = np.concatenate(([0], np.cumsum(np.frombuffer(payload, np.uint8) < 0x80)))
+        offsets = np.concatenate(([0], np.cumsum(n)))
+        return term[offsets[1:]] - term[offsets[:-1]]
+
+    @property
+    def messages(self) -> int:
+        return len(self.steps)
+
+    def finish(self) -> dict[str, np.ndarray]:
+        """Decode every field over all messages; check each message's fields have equal rows."""
+        n_msgs = len(self.steps)
+        if n_msgs == 0:
+            return empty_columns(self.spec)
+        out: dict[str, np.ndarray] = {}
+        counts_ref: np.ndarray | None = None
+        ref_name = ""
+        # Row counts per message come from a fixed-width field (byte length / item size) or a
+        # one-byte varint field (bool) where there is one; other varint fields are checked on
+        # their total only.
+        order = sorted(range(len(self.cols)), key=lambda i: self._count_cost(self.cols[i]))
+        for i in order:
+            f = self.cols[i]
+            payload = bytearray().join(self.slices[i])
+            column = decode_column(f, payload)
+            if counts_ref is None:
+                counts_ref = self._counts(f, payload, column, self.lengths[i])
+                ref_name = f.name
+                total = int(counts_ref.sum())
+            elif f.type.wire_type != 0 and column.size != total:
+                raise DataFormatError(
+                    f"{self.spec.topic}: field {f.name} has {column.size} rows in all, "
+                    f"{ref_name} has {total}"
+                )
+            elif f.type.wire_type != 0 or len(payload) == column.size:
+                counts = np.asarray(self.lengths[i], dtype=np.int64)
+                if f.type.wire_type != 0:
+                    counts //= f.dtype.itemsize
+                if not np.array_equal(counts, counts_ref):
+                    bad = int(np.flatnonzero(counts != counts_ref)[0])
+                    raise DataFormatError(
+                        f"{self.spec.topic} message {bad}: field {f.name} has {counts[bad]} "
+                        f"rows but {ref_name} has {counts_ref[bad]}"
+                    )
+            elif column.size != total:
+                raise DataFormatError(
+                    f"{self.spec.topic}: field {f.name} has {column.size} rows in all, "
+                    f"{ref_name} has {total}"
+                )
+            out[f.name] = column
+        assert counts_ref is not None
+        out["step"] = np.repeat(np.asarray(self.steps, dtype=np.uint64), counts_ref)
+        out["time_s"] = np.repeat(np.asarray(self.times, dtype=np.float64), counts_ref)
+        return {name: out[name] for name in (*self.spec.column_names, "step", "time_s")}
+
+
+# -----------------------------------------------------------------------------------------------
+# Record parsing
+# -----------------------------------------------------------------------------------------------
+
+
+def _string(buf: bytes, pos: int) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    if pos + n > len(buf):
+        raise _MalformedError("string runs past its record")
+    return bytes(buf[pos : pos + n]).decode(), pos + n
+
+
+def _string_map(buf: bytes, pos: int) -> tuple[dict[str, str], int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    stop = pos + n
+    out: dict[str, str] = {}
+    while pos < stop:
+        key, pos = _string(buf, pos)
+        value, pos = _string(buf, pos)
+        out[key] = value
+    return out, pos
+
+
+def _parse_metadata(body: bytes) -> tuple[str, dict[str, str]]:
+    name, pos = _string(body, 0)
+    data, _ = _string_map(body, pos)
+    return name, data
+
+
+def _parse_schema(body: bytes) -> tuple[int, str]:
+    (schema_id,) = _U16.unpack_from(body, 0)
+    name, _ = _string(body, 2)
+    return schema_id, name
+
+
+def _parse_channel(body: bytes) -> tuple[int, int, str]:
+    channel_id, schema_id = struct.unpack_from("<HH", body, 0)
+    topic, _ = _string(body, 4)
+    return channel_id, schema_id, topic
+
+
+@dataclasses.dataclass
+class _ChunkRef:
+    offset: int
+    length: int
+    channels: frozenset[int]
+
+
+def _parse_chunk_index(body: bytes) -> _ChunkRef:
+    offset, length = struct.unpack_from("<QQ", body, 16)
+    (n,) = _U32.unpack_from(body, 32)
+    channels = frozenset(_U16.unpack_from(body, 36 + k)[0] for k in range(0, n, 10))
+    return _ChunkRef(offset, length, channels)
+
+
+class _Reader:
+    """State of one read: channel map, metadata, accumulators and what was lost."""
+
+    def __init__(self, path: Path, buf: bytes, topics: Sequence[str]) -> None:
+        self.path = path
+        self.buf = buf
+        self.size = len(buf)
+        self.topics = tuple(topics)
+        self.schemas: dict[int, str] = {}
+        self.channels: dict[int, tuple[int, str]] = {}  # id → (schema id, topic)
+        self.topic_of: dict[int, str] = {}
+        self.metadata: dict[str, str] | None = None
+        self.summary: dict[str, str] | None = None
+        self.acc = {t: _TopicColumns(TOPICS[t]) for t in self.topics}
+        self.found: dict[str, int] = {}
+        self.unreadable = 0
+        self.bad_chunks = 0
+        self.chunks_read = 0
+        self.fallback_channels = False
+        self.notes: list[str] = []
+        self._dctx = zstandard.ZstdDecompressor()
+
+    # -- records -------------------------------------------------------------------------------
+
+    def on_metadata(self, body: bytes) -> None:
+        name, data = _parse_metadata(body)
+        if name == SHARD_METADATA:
+            self.metadata = data
+            self.check_version()
+        elif name == SUMMARY_METADATA:
+            self.summary = data
+
+    def check_version(self) -> None:
+        assert self.metadata is not None
+        version = self.metadata.get("format_version")
+        if version != str(FORMAT_VERSION):
+            raise DataFormatError(
+                f"{self.path}: shard format_version {version!r} is not the version this lcpipe "
+                f"reads ({FORMAT_VERSION}); upgrade lcpipe (or convert the dataset) to read it"
+            )
+
+    def on_schema(self, body: bytes) -> None:
+        schema_id, name = _parse_schema(body)
+        self.schemas[schema_id] = name
+
+    def on_channel(self, body: bytes) -> None:
+        channel_id, schema_id, topic = _parse_channel(body)
+        self.channels[channel_id] = (schema_id, topic)
+        self.topic_of[channel_id] = topic
+        spec = TOPICS.get(topic)
+        if spec is not None and topic in self.acc:
+            name = self.schemas.get(schema_id)
+            if name is not None and name != spec.full_name:
+                raise DataFormatError(
+                    f"{self.path}: channel {topic} has schema {name!r}, expected {spec.full_name}"
+                )
+
+    def topic(self, channel_id: int) -> str | None:
+        topic = self.topic_of.get(channel_id)
+        if topic is None:
+            # channel records live in the first chunk; if it was lost, use the writer's order
+            for t, c in CHANNEL_IDS.items():
+                if c == channel_id:
+                    self.topic_of[channel_id] = t
+                    self.fallback_channels = True
+                    return t
+        return topic
+
+    # -- chunks --------------------------------------------------------------------------------
+
+    def decompress_chunk(self, start: int, length: int) -> bytes | None:
+        """The records of the chunk record at ``start`` (opcode included), or None if corrupt."""
+        buf = self.buf
+        if start + length > self.size or length < 9 + 28 + 4 + 8:
+            return None
+        opcode, body_len = _RECORD_HEADER.unpack_from(buf, start)
+        if opcode != OP_CHUNK or body_len != length - 9:
+            return None
+        pos = start + 9
+        _, _, usize, crc = _CHUNK_HEADER.unpack_from(buf, pos)
+        pos += 28
+        (clen,) = _U32.unpack_from(buf, pos)
+        pos += 4
+        if pos + clen + 8 > start + length:
+            return None
+        compression = bytes(buf[pos : pos + clen])
+        pos += clen
+        (rlen,) = _U64.unpack_from(buf, pos)
+        pos += 8
+        if pos + rlen != start + length:
+            return None
+        data = buf[pos : pos + rlen]
+        try:
+            if compression == b"zstd":
+                records = self._dctx.decompress(data, max_output_size=usize)
+            elif compression == b"":
+                records = bytes(data)
+            elif compression == b"lz4":
+                import lz4.frame  # type: ignore[import-not-found]
+
+                records = lz4.frame.decompress(data)
+            else:
+                return None
+        except Exception:  # a corrupt frame: zstd/lz4 raise their own errors
+            return None
+        if len(records) != usize or (crc != 0 and zlib.crc32(records) != crc):
+            return None
+        return records
+
+    def read_chunk(self, start: int, length: int) -> None:
+        records = self.decompress_chunk(start, length)
+        if records is None:
+            self.bad_chunks += 1
+            self.unreadable += length
+            return
+        self.chunks_read += 1
+        try:
+            self.parse_chunk_records(records)
+        except (_MalformedError, struct.error, IndexError, UnicodeDecodeError) as exc:
+            # the chunk passed its CRC, so the writer wrote it like this: a format violation
+            raise DataFormatError(f"{self.path}: malformed chunk at offset {start}: {exc}") from exc
+
+    def parse_chunk_records(self, records: bytes) -> None:
+        view = memoryview(records)
+        pos = 0
+        end = len(records)
+        acc = self.acc
+        found = self.found
+        unpack_msg = _MESSAGE_HEADER.unpack_from
+        unpack_rec = _RECORD_HEADER.unpack_from
+        topic_of = self.topic_of
+        while pos < end:
+            opcode, length = unpack_rec(records, pos)
+            body = pos + 9
+            stop = body + length
+            if stop > end:
+                raise _MalformedError("record runs past the end of its chunk")
+            if opcode == OP_MESSAGE:
+                channel_id = unpack_msg(records, body)[0]
+                topic = topic_of.get(channel_id) or self.topic(channel_id)
+                if topic is not None:
+                    found[topic] = found.get(topic, 0) + 1
+                    a = acc.get(topic)
+                    if a is not None:
+                        a.add(records, view, body + 22, stop)
+            elif opcode == OP_SCHEMA:
+                self.on_schema(records[body:stop])
+            elif opcode == OP_CHANNEL:
+                self.on_channel(records[body:stop])
+            pos = stop
+
+    # -- the two paths -------------------------------------------------------------------------
+
+    def read_indexed(self) -> bool:
+        """Read through the footer, summary and chunk index. False if they are not usable."""
+        buf = self.buf
+        if self.size < len(MAGIC) * 2 + _FOOTER_SIZE or buf[-8:] != MAGIC:
+            return False
+        footer = self.size - 8 - _FOOTER_SIZE
+        opcode, length = _RECORD_HEADER.unpack_from(buf, footer)
+        if opcode != OP_FOOTER or length != 20:
+            return False
+        summary_start, offsets_start, crc = struct.unpack_from("<QQI", buf, footer + 9)
+        if summary_start == 0:
+            return False  # no summary section: scan
+        if not len(MAGIC) <= summary_start <= footer:
+            return False
+        if crc != 0 and zlib.crc32(buf[summary_start : footer + 9 + 16]) != crc:
+            self.notes.append("summary section failed its CRC")
+            return False
+        summary_end = offsets_start if offsets_start else footer
+        chunks: list[_ChunkRef] = []
+        metadata_offsets: list[tuple[int, int]] = []
+        try:
+            pos = summary_start
+            while pos < summary_end:
+                opcode, length = _RECORD_HEADER.unpack_from(buf, pos)
+                body = buf[pos + 9 : pos + 9 + length]
+                if opcode == OP_SCHEMA:
+                    self.on_schema(body)
+                elif opcode == OP_CHANNEL:
+                    self.on_channel(body)
+                elif opcode == OP_CHUNK_INDEX:
+                    chunks.append(_parse_chunk_index(body))
+                elif opcode == OP_METADATA_INDEX:
+                    offset, mlen = struct.unpack_from("<QQ", body, 0)
+                    metadata_offsets.append((offset, mlen))
+                pos += 9 + length
+            for offset, mlen in metadata_offsets:
+                opcode, length = _RECORD_HEADER.unpack_from(buf, offset)
+                if opcode != OP_METADATA or length + 9 != mlen:
+                    raise _MalformedError("metadata index points at no metadata record")
+                self.on_metadata(buf[offset + 9 : offset + mlen])
+        except (_MalformedError, struct.error, IndexError, UnicodeDecodeError) as exc:
+            self.notes.append(f"summary section unreadable ({exc})")
+            return False
+        if self.metadata is None:
+            raise DataFormatError(
+                f"{self.path}: MCAP file without an {SHARD_METADATA!r} metadata record; "
+                "not an lcpipe shard"
+            )
+        wanted = {c for c, (_, t) in self.channels.items() if t in self.acc}
+        for ref in sorted(chunks, key=lambda r: r.offset):
+            if ref.channels and not ref.channels & wanted:
+                continue
+            self.read_chunk(ref.offset, ref.length)
+        return True
+
+    def read_linear(self) -> None:
+        """Scan records in file order from the magic, recovering every intact chunk."""
+        buf = self.buf
+        size = self.size
+        pos = len(MAGIC)
+        while pos < size:
+            if pos + 9 > size:
+                self.unreadable += size - pos
+                self.notes.append("file ends inside a record header")
+                return
+            opcode, length = _RECORD_HEADER.unpack_from(buf, pos)
+            stop = pos + 9 + length
+            if opcode not in _KNOWN_OPCODES or stop > size:
+                nxt = self.resync(pos + 1)
+                if nxt is None:
+                    self.unreadable += size - pos
+                    if opcode in _KNOWN_OPCODES:
+                        self.notes.append("file ends inside a record")
+                    else:
+                        self.notes.append(f"unreadable bytes at offset {pos}")
+                    return
+                self.unreadable += nxt - pos
+                self.notes.append(f"skipped {nxt - pos} unreadable bytes at offset {pos}")
+                pos = nxt
+                continue
+            if opcode == OP_CHUNK:
+                self.read_chunk(pos, 9 + length)
+            elif opcode in (OP_FOOTER, OP_DATA_END):
+                return
+            else:
+                body = buf[pos + 9 : stop]
+                try:
+                    if opcode == OP_METADATA:
+                        self.on_metadata(body)
+                    elif opcode == OP_SCHEMA:
+                        self.on_schema(body)
+                    elif opcode == OP_CHANNEL:
+                        self.on_channel(body)
+                    elif opcode == OP_MESSAGE:
+                        self.parse_chunk_records(buf[pos:stop])
+                except (_MalformedError, struct.error, IndexError, UnicodeDecodeError):
+                    self.unreadable += 9 + length
+                    self.notes.append(f"unreadable record at offset {pos}")
+            pos = stop
+
+    def resync(self, start: int) -> int | None:
+        """Offset of the next plausible zstd chunk record at or after ``start``, or None."""
+        buf = self.buf
+        at = start + _ZSTD_SIGNATURE_OFFSET
+        while True:
+            hit = buf.find(_ZSTD_SIGNATURE, at)
+            if hit < 0:
+                return None
+            cand = hit - _ZSTD_SIGNATURE_OFFSET
+            if buf[cand] == OP_CHUNK:
+                (length,) = _U64.unpack_from(buf, cand + 1)
+                if cand + 9 + length <= self.size:
+                    return cand
+            at = hit + 1
+
+
+def _is_magic_prefix(head: bytes) -> bool:
+    return MAGIC.startswith(head)
+
+
+def read_shard(path: str | os.PathLike[str], topics: Iterable[str] = ("/agents",)) -> ShardData:
+    """Read the requested topics of one shard into numpy columns.
+
+    Never raises on a truncated or corrupt shard (see the module docstring); raises
+    :class:`~lcpipe.errors.DataFormatError` for a file that is not an lcpipe MCAP shard or has an
+    unknown ``format_version``, and ``FileNotFoundError`` for a missing file.
+    """
+    path = Path(path)
+    topics = tuple(dict.fromkeys(topics))
+    for t in topics:
+        if t not in TOPICS:
+            raise ValueError(f"unknown topic {t!r} (readable topics: {', '.join(TOPICS)})")
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < len(MAGIC):
+            head = f.read()
+            if not _is_magic_prefix(head):
+                raise DataFormatError(f"{path}: not an MCAP file (bad magic)")
+            return _result(path, _Reader(path, b"", topics), indexed=False, truncated_at=size)
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            if mm[: len(MAGIC)] != MAGIC:
+                raise DataFormatError(f"{path}: not an MCAP file (bad magic)")
+            reader = _Reader(path, mm, topics)  # type: ignore[arg-type]
+            indexed = reader.read_indexed()
+            if not indexed:
+                notes = reader.notes
+                reader = _Reader(path, mm, topics)  # type: ignore[arg-type]
+                reader.notes = notes
+                reader.read_linear()
+            result = _result(path, reader, indexed=indexed, truncated_at=None)
+            reader.buf = b""
+    return result
+
+
+def _result(path: Path, reader: _Reader, *, indexed: bool, truncated_at: int | None) -> ShardData:
+    try:
+        columns = {t: reader.acc[t].finish() for t in reader.topics}
+    except DataFormatError as exc:
+        raise DataFormatError(f"{path}: {exc}") from exc
+    messages_read = {t: reader.acc[t].messages for t in reader.topics}
+    found = {t: reader.found.get(t, 0) for t in TOPICS} | {
+        t: n for t, n in reader.found.items() if t not in TOPICS
+    }
+    lost = not indexed or reader.bad_chunks > 0
+    summary_ok = reader.summary is not None and reader.summary.get("complete") == "true"
+    complete = indexed and not lost and summary_ok
+    warning = None
+    if lost:
+        if truncated_at is not None:
+            why = f"truncated to {truncated_at} bytes"
+        elif not indexed:
+            why = "no valid footer (truncated or killed writer)"
+        else:
+            why = "corrupt"
+        counts = ", ".join(f"{n} {t}" for t, n in found.items())
+        extra = [f"{reader.bad_chunks} chunk(s) failed their CRC"] if reader.bad_chunks else []
+        if reader.fallback_channels:
+            extra.append("channel records lost, topics assumed from the writer's channel order")
+        if reader.metadata is None:
+            extra.append(f"no {SHARD_METADATA} metadata recovered (format version unchecked)")
+        extra += reader.notes
+        warning = (
+            f"{path}: {why}; recovered {counts} messages from {reader.chunks_read} intact "
+            f"chunk(s); {reader.unreadable} bytes unreadable"
+            + (f" ({'; '.join(extra)})" if extra else "")
+        )
+        log.warning(warning)
+    elif reader.summary is not None and not summary_ok:
+        warning = f"{path}: the writer did not finish cleanly (shard_summary complete=false)"
+        log.warning(warning)
+    return ShardData(
+        path=path,
+        columns=columns,
+        metadata=reader.metadata or {},
+        summary=reader.summary,
+        complete=complete,
+        messages_read=messages_read,
+        recovered=lost,
+        warning=warning,
+        bytes_unreadable=reader.unreadable,
+        messages_found=found,
+        bad_chunks=reader.bad_chunks,
+    )
+
+
+__all__ = ["MAGIC", "ShardData", "read_shard"]

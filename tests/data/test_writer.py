@@ -1,0 +1,123 @@
+"""ShardWriter: stock-readable files, deterministic bytes, always-finished files."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from lcpipe.data import TOPICS, ShardWriter, read_shard
+from lcpipe.data.writer import CHANNEL_IDS, incomplete_path, temp_path
+
+from .conftest import make_steps, shard_metadata, write_steps
+
+
+def test_stock_reader_decodes_every_message(tmp_path, steps):
+    path = write_steps(tmp_path / "s.mcap", steps, chunk_size=4096)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        assert {c.topic: c.id for c in summary.channels.values()} == {
+            t: CHANNEL_IDS[t] for t in TOPICS
+        }
+        assert {s.name for s in summary.schemas.values()} == {m.full_name for m in TOPICS.values()}
+        assert all(s.encoding == "protobuf" for s in summary.schemas.values())
+        for index, topic in enumerate(TOPICS, start=2):
+            spec = TOPICS[topic]
+            decoded = list(reader.iter_decoded_messages(topics=[topic]))
+            assert len(decoded) == len(steps)
+            for (_, _, message, proto), step in zip(decoded, steps, strict=True):
+                assert message.log_time == message.publish_time == round(step[1] * 1e9)
+                assert proto.step == step[0] and proto.time_s == step[1]
+                arrays = step[index]
+                for f in spec.columns:
+                    want = np.asarray(arrays.get(f.name, np.empty(0)), f.dtype)
+                    assert np.array_equal(np.asarray(getattr(proto, f.name), f.dtype), want)
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["lcpipe.shard"] == {"format_version": "1", "lcpipe_version": "0.1.0"} | (
+        shard_metadata()
+    )
+    assert meta["lcpipe.shard_summary"]["complete"] == "true"
+    assert meta["lcpipe.shard_summary"]["steps"] == str(len(steps))
+
+
+def test_summary_counts(tmp_path, steps):
+    path = write_steps(tmp_path / "s.mcap", steps)
+    summary = read_shard(path, topics=()).summary
+    assert summary is not None
+    for i, topic in enumerate(TOPICS, start=2):
+        key = topic.strip("/")
+        assert summary[f"messages_{key}"] == str(len(steps))
+        rows = sum(len(next(iter(s[i].values()))) if s[i] else 0 for s in steps)
+        assert summary[f"rows_{key}"] == str(rows)
+    episodes = sum(int(np.count_nonzero(s[3]["step_index"] == 0)) for s in steps if s[3])
+    assert summary["episodes"] == str(episodes)
+
+
+def test_same_inputs_give_identical_bytes(tmp_path):
+    a = write_steps(tmp_path / "a.mcap", make_steps(seed=3), chunk_size=2048)
+    b = write_steps(tmp_path / "b.mcap", make_steps(seed=3), chunk_size=2048)
+    assert a.read_bytes() == b.read_bytes()
+    # metadata key order does not matter either
+    meta = dict(reversed(list(shard_metadata().items())))
+    with ShardWriter(tmp_path / "c.mcap", meta, chunk_size=2048) as w:
+        for s in make_steps(seed=3):
+            w.write_step(*s)
+    assert (tmp_path / "c.mcap").read_bytes() == a.read_bytes()
+
+
+def test_topics_get_chunks_of_their_own(tmp_path, steps):
+    path = write_steps(tmp_path / "s.mcap", make_steps(90), chunk_size=4096)
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    groups = {frozenset(c.message_index_offsets) for c in summary.chunk_indexes}
+    assert groups <= {frozenset({1}), frozenset({2, 3}), frozenset({2}), frozenset({3})}
+    assert len(summary.chunk_indexes) > 4
+
+
+def test_writes_to_a_temporary_name_until_finished(tmp_path):
+    path = tmp_path / "shards" / "s.mcap"
+    with ShardWriter(path, shard_metadata()) as w:
+        w.write_step(*make_steps(1)[0])
+        assert temp_path(path).exists() and not path.exists()
+    assert path.exists() and not temp_path(path).exists()
+
+
+def test_exception_finishes_the_file_as_incomplete(tmp_path, steps):
+    path = tmp_path / "s.mcap"
+    with pytest.raises(KeyboardInterrupt), ShardWriter(path, shard_metadata(), 2048) as w:
+        for s in steps[:10]:
+            w.write_step(*s)
+        raise KeyboardInterrupt
+    assert not path.exists() and not temp_path(path).exists()
+    broken = incomplete_path(path)
+    assert broken.name == "s.incomplete.mcap"
+    data = read_shard(broken, topics=TOPICS)
+    assert data.summary is not None and data.summary["complete"] == "false"
+    assert not data.complete and not data.recovered and "did not finish" in (data.warning or "")
+    assert data.messages_read == {t: 10 for t in TOPICS}
+    with open(broken, "rb") as f:  # still a valid MCAP for the stock reader
+        assert sum(1 for _ in make_reader(f).iter_messages()) == 30
+    # a clean re-run replaces the stale incomplete file
+    write_steps(path, steps)
+    assert path.exists() and not broken.exists()
+
+
+def test_write_step_checks_its_inputs(tmp_path):
+    s = make_steps(3)
+    with ShardWriter(tmp_path / "s.mcap", shard_metadata()) as w:
+        w.write_step(*s[2])
+        with pytest.raises(ValueError, match="back in time"):
+            w.write_step(*s[1])
+        with pytest.raises(ValueError, match="negative"):
+            w.write_step(5, -1.0, {}, {}, {})
+        w.write_step(3, s[2][1], {}, {}, {})  # equal times are fine
+    with pytest.raises(RuntimeError):
+        w.write_step(*s[0])
+    with pytest.raises(TypeError, match="seed"):
+        ShardWriter(tmp_path / "x.mcap", {"seed": 7})  # type: ignore[dict-item]
+    with pytest.raises(ValueError, match="format_version"):
+        ShardWriter(tmp_path / "x.mcap", {"format_version": "2"})

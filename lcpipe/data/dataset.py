@@ -89,6 +89,7 @@ class ShardEntry:
     episodes: int
     messages: dict[str, int]  # per topic
     rows: dict[str, int]  # per topic
+    stats: dict[str, Any] = dataclasses.field(default_factory=dict)  # the caller's extra counts
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,7 +189,10 @@ def _parse_manifest(data: Any, file: Path) -> Manifest:
             if not isinstance(raw, dict) or not isinstance(raw.get(key), tp):
                 bad = raw.get(key) if isinstance(raw, dict) else raw
                 raise DataFormatError(f"{file}: shards[{i}].{key} is missing or invalid: {bad!r}")
-        shards.append(ShardEntry(**{k: raw[k] for k in _SHARD_REQUIRED}))
+        stats = raw.get("stats", {})
+        if not isinstance(stats, dict):
+            raise DataFormatError(f"{file}: shards[{i}].stats is invalid: {stats!r}")
+        shards.append(ShardEntry(**{k: raw[k] for k in _SHARD_REQUIRED}, stats=stats))
     kwargs = {k: data[k] for k in _REQUIRED}
     kwargs["eval_fraction"] = float(kwargs["eval_fraction"])
     manifest = Manifest(format_version=version, **kwargs | {"shards": shards})
@@ -338,7 +342,8 @@ def add_shard(
     A shard outside ``<dataset>/shards/`` is copied in first. The shard must be complete, of
     this format version, and carry the dataset's ``config_hash``. ``counts`` may give
     ``steps``, ``episodes``, ``messages`` and ``rows`` (dicts per topic); whatever it leaves out
-    is taken from the shard's ``lcpipe.shard_summary``. Re-adding the same file replaces its
+    is taken from the shard's ``lcpipe.shard_summary``. Any other (JSON-serializable) keys of
+    ``counts`` are kept as the entry's ``stats``. Re-adding the same file replaces its
     entry (a re-run task); another file with the same shard index is refused.
     """
     folder = Path(dataset_path)
@@ -354,6 +359,11 @@ def add_shard(
             f"{manifest.config_hash!r}: the shard was made with another config"
         )
     merged = _counts_from_summary(info.summary) | dict(counts or {})
+    stats = {k: v for k, v in merged.items() if k not in ("steps", "episodes", "messages", "rows")}
+    try:
+        json.dumps(stats)
+    except TypeError as exc:
+        raise DatasetError(f"{src}: counts are not JSON-serializable ({exc})") from None
     shards_dir = folder / SHARDS_DIR
     dst = shards_dir / src.name
     if src.resolve() != dst.resolve():
@@ -371,6 +381,7 @@ def add_shard(
         episodes=int(merged["episodes"]),
         messages={t: int(n) for t, n in merged["messages"].items()},
         rows={t: int(n) for t, n in merged["rows"].items()},
+        stats=stats,
     )
     with _locked(folder):
         current = load_manifest(folder)  # re-read under the lock: others may have added shards

@@ -121,3 +121,32 @@ def test_write_step_checks_its_inputs(tmp_path):
         ShardWriter(tmp_path / "x.mcap", {"seed": 7})  # type: ignore[dict-item]
     with pytest.raises(ValueError, match="format_version"):
         ShardWriter(tmp_path / "x.mcap", {"format_version": "2"})
+
+
+def test_foxglove_scene_topic(tmp_path, steps):
+    path = tmp_path / "scene.mcap"
+    with ShardWriter(path, shard_metadata(), chunk_size=4096, foxglove=True) as w:
+        for s in steps:
+            w.write_step(*s)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        decoded = list(reader.iter_decoded_messages(topics=["/scene"]))
+    assert len(decoded) == len(steps)
+    for (schema, _, message, scene), step in zip(decoded, steps, strict=True):
+        assert schema.name == "foxglove.SceneUpdate"
+        traffic = step[2]
+        assert [d.type for d in scene.deletions] == [1]  # ALL older entities
+        assert len(scene.entities) == len(traffic["x_m"])
+        by_id = {e.id: e for e in scene.entities}
+        for i in range(len(traffic["x_m"])):
+            e = by_id[f"w{traffic['world'][i]}-v{traffic['vehicle_id'][i]}"]
+            assert e.frame_id == "world"
+            stamp = e.timestamp.seconds * 10**9 + e.timestamp.nanos
+            assert stamp == message.log_time
+            pose = e.cubes[0].pose
+            assert pose.position.x == float(traffic["x_m"][i])
+            assert pose.position.y == float(traffic["y_m"][i])
+            yaw = 2 * np.arctan2(pose.orientation.z, pose.orientation.w)
+            assert np.isclose(np.angle(np.exp(1j * (yaw - traffic["yaw_rad"][i]))), 0, atol=1e-9)
+    data = read_shard(path, topics=TOPICS)  # the scene topic does not disturb the reader
+    assert data.complete and data.messages_read == {t: len(steps) for t in TOPICS}

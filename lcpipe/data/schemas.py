@@ -216,9 +216,9 @@ AGENTS = MessageSpec(
         FieldSpec(
             "action_yaw_accel_radps2", 25, "double", "action: yaw acceleration a_yaw [rad/s^2]"
         ),
-        FieldSpec("r_acce", 26, "double", "reward component −w·|a_yaw| [1]"),
-        FieldSpec("r_rate", 27, "double", "reward component −w·|ω_yaw| [1]"),
-        FieldSpec("r_time", 28, "double", "reward component −w·|Δd_lat| [1]"),
+        FieldSpec("r_acce", 26, "double", "reward −w_acce·|a_yaw| of the action [1]"),
+        FieldSpec("r_rate", 27, "double", "reward −w_rate·|ω| after the action [1]"),
+        FieldSpec("r_time", 28, "double", "reward −w_time·|Δd_lat| after the action [1]"),
         FieldSpec("terminated", 29, "bool", "the transition ends the episode (target reached)"),
         FieldSpec("truncated", 30, "bool", "the transition hit the episode time limit"),
         FieldSpec("aborted", 31, "bool", "the manoeuvre was aborted (gap closed)"),
@@ -319,3 +319,20 @@ def empty_columns(spec: MessageSpec) -> dict[str, np.ndarray]:
     cols["step"] = np.empty(0, np.uint64)
     cols["time_s"] = np.empty(0, np.float64)
     return cols
+
+
+def schema_markdown() -> str:
+    """Markdown tables of every topic's fields (the schema section of ``datasets/README.md``)."""
+    lines: list[str] = []
+    for spec in MESSAGES:
+        lines += [f"### `{spec.topic}` — `{spec.full_name}`", "", spec.doc, ""]
+        lines += ["| # | field | proto type | numpy | meaning [unit] |", "|---|---|---|---|---|"]
+        for f in spec.fields:
+            kind = f.proto_type if not f.repeated else f"repeated {f.proto_type}"
+            doc = f.doc.replace("|", "\\|")
+            lines.append(f"| {f.number} | `{f.name}` | {kind} | {f.dtype.name} | {doc} |")
+        lines.append("")
+    for enum_name, py_enum, _ in _ENUMS:
+        values = ", ".join(f"{int(m)} `{m.name}`" for m in py_enum)
+        lines.append(f"- `{enum_name}`: {values}")
+    return "\n".join(lines) + "\n"

@@ -38,7 +38,7 @@ def issue_commands(
     eligible = np.flatnonzero(
         (veh.status == LaneChangeStatus.KEEPING)
         & (veh.timer_s <= 0.0)
-        & ~veh.remove
+        & (veh.remove == 0)
         & (veh.s_m > DEPARTURE_ZONE_M)
         & (veh.s_m < road.length_m - cfg.road_end_margin_m)
     )
@@ -66,5 +66,5 @@ def issue_commands(
     veh.origin_lane[which] = lane[chosen]
     veh.target_lane[which] = target
     veh.timer_s[which] = cfg.command_wait_s
-    veh.rejected_logged[which] = False
+    veh.rejected_logged[which] = 0
     events.add(EventKind.COMMANDED, veh, which)

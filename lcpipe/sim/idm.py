@@ -57,7 +57,12 @@ def idm_acceleration(
     then ignored). The result is clipped to ``-decel_max_mps2``, the physical braking limit.
     """
     v = np.asarray(speed_mps, dtype=np.float64)
-    free = 1.0 - (v / desired_speed_mps) ** accel_exponent
+    ratio = v / desired_speed_mps
+    if accel_exponent == 4.0:  # the usual δ; two squarings are much cheaper than pow
+        ratio = ratio * ratio
+        free = 1.0 - ratio * ratio
+    else:
+        free = 1.0 - ratio**accel_exponent
     s_star = desired_gap_m(
         v,
         v - leader_speed_mps,
@@ -66,8 +71,9 @@ def idm_acceleration(
         accel_max_mps2=accel_max_mps2,
         decel_comfort_mps2=decel_comfort_mps2,
     )
-    with np.errstate(divide="ignore", invalid="ignore"):
-        interaction = np.where(np.isfinite(gap_m), (s_star / np.maximum(gap_m, 1e-3)) ** 2, 0.0)
+    # An infinite gap (no leader) gives s*/gap = 0: no interaction.
+    interaction = s_star / np.maximum(gap_m, 1e-3)
+    interaction *= interaction
     if model == "idm":
         accel = accel_max_mps2 * (free - interaction)
     elif model == "idm_plus":

@@ -29,6 +29,7 @@ class LaneIndex:
 
     keys: np.ndarray  # sorted float64 keys
     vehicle: np.ndarray  # vehicle index of each sorted entry
+    primary_position: np.ndarray  # sorted position of each vehicle's lowest-lane entry
     n_lanes: int
     span_m: float
 
@@ -50,8 +51,26 @@ class LaneIndex:
         index = np.concatenate([np.arange(len(s_m)), straddling])
         lanes = np.concatenate([lo, hi[straddling]])
         keys = _key(world[index], lanes, s_m[index], n_lanes, span_m)
+        # Stable sort (timsort): near-linear when the vehicles are stored almost in key order,
+        # which ``primary_order`` lets the caller keep from one step to the next.
         order = np.argsort(keys, kind="stable")
-        return cls(keys[order], index[order], n_lanes, span_m)
+        position = np.empty(len(order), dtype=np.int64)
+        position[order] = np.arange(len(order))
+        return cls(keys[order], index[order], position[: len(s_m)], n_lanes, span_m)
+
+    def primary_order(self) -> np.ndarray:
+        """Vehicle indices sorted by (world, lowest footprint lane, s)."""
+        return self.vehicle[np.sort(self.primary_position)]
+
+    def primary_leader(self) -> np.ndarray:
+        """Leader of every vehicle in its lowest footprint lane (its lane when lane keeping),
+        read off the sorted entries without a search; -1 when none."""
+        nxt = self.primary_position + 1
+        valid = nxt < len(self.keys)
+        nxt_c = np.minimum(nxt, max(len(self.keys) - 1, 0))
+        group = np.floor(self.keys / self.span_m)
+        valid &= group[nxt_c] == group[self.primary_position]
+        return np.where(valid, self.vehicle[nxt_c], -1)
 
     def _query(
         self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray, ahead: bool

@@ -6,7 +6,6 @@ worlds are stored together (``world`` says which), and the step works on whole a
 
 from __future__ import annotations
 
-import dataclasses
 from enum import IntEnum
 
 import numpy as np
@@ -26,50 +25,67 @@ class EpisodeKind(IntEnum):
     RETURN = 1
 
 
-@dataclasses.dataclass
-class Vehicles:
-    """Per-vehicle arrays. Lateral fields are Frenet: ``d`` from the right road edge, ``heading``
-    relative to the lane direction."""
+FLOAT_FIELDS = (
+    "s_m",
+    "d_m",
+    "heading_rad",
+    "yaw_rate_radps",
+    "speed_mps",
+    "accel_mps2",  # longitudinal acceleration applied in the last step
+    "desired_speed_mps",
+    "timer_s",  # WAITING: time left for a gap; KEEPING: cooldown left
+    "initial_deviation_m",  # lateral deviation to the target when the manoeuvre began
+)
+INT_FIELDS = (
+    "world",  # index of the world the vehicle lives in
+    "vehicle_id",  # unique within its world (1, 2, ...)
+    "status",  # LaneChangeStatus
+    "origin_lane",
+    "target_lane",  # the current lane while keeping
+    "episode_id",  # 0 when not in a manoeuvre
+    "episode_start_step",
+    "episode_kind",  # EpisodeKind
+    "rejected_logged",  # 1 once a GAP_REJECTED event was logged for the current command
+    "remove",  # 1: removed at the start of the next step (collided)
+)
 
-    world: np.ndarray  # int64, index of the world the vehicle lives in
-    vehicle_id: np.ndarray  # int64, unique within its world (1, 2, ...)
-    s_m: np.ndarray
-    d_m: np.ndarray
-    heading_rad: np.ndarray
-    yaw_rate_radps: np.ndarray
-    speed_mps: np.ndarray
-    accel_mps2: np.ndarray  # longitudinal acceleration applied in the last step
-    desired_speed_mps: np.ndarray
-    status: np.ndarray  # int64 LaneChangeStatus
-    origin_lane: np.ndarray  # int64
-    target_lane: np.ndarray  # int64 (the current lane while keeping)
-    timer_s: np.ndarray  # WAITING: time left for a gap; KEEPING: cooldown left
-    episode_id: np.ndarray  # int64, 0 when not in a manoeuvre
-    episode_start_step: np.ndarray  # int64
-    episode_kind: np.ndarray  # int64 EpisodeKind
-    initial_deviation_m: np.ndarray  # lateral deviation to the target when the manoeuvre began
-    rejected_logged: np.ndarray  # bool, a GAP_REJECTED event was logged for this command
-    remove: np.ndarray  # bool, removed at the start of the next step (collided)
+
+class Vehicles:
+    """Per-vehicle arrays of all worlds, packed as one float64 and one int64 2-d array (a row per
+    field) so that selecting or appending vehicles is two numpy calls, not one per field. Each
+    field is a view (``veh.s_m``), writable in place. Lateral fields are Frenet: ``d`` from the
+    right road edge, ``heading`` relative to the lane direction."""
+
+    __slots__ = ("floats", "ints")
+
+    def __init__(self, floats: np.ndarray, ints: np.ndarray) -> None:
+        self.floats = floats
+        self.ints = ints
 
     @classmethod
     def empty(cls) -> Vehicles:
-        kinds = {f.name: _dtype(f.name) for f in dataclasses.fields(cls)}
-        return cls(**{name: np.zeros(0, dtype=dt) for name, dt in kinds.items()})
+        return cls(np.zeros((len(FLOAT_FIELDS), 0)), np.zeros((len(INT_FIELDS), 0), np.int64))
+
+    @classmethod
+    def new(cls, n: int, **values: np.ndarray) -> Vehicles:
+        """``n`` vehicles; unspecified fields are zero."""
+        veh = cls(np.zeros((len(FLOAT_FIELDS), n)), np.zeros((len(INT_FIELDS), n), np.int64))
+        for name, value in values.items():
+            getattr(veh, name)[:] = value
+        return veh
 
     def __len__(self) -> int:
-        return len(self.s_m)
+        return self.floats.shape[1]
 
     def take(self, index: np.ndarray) -> Vehicles:
         """A new state holding the vehicles selected by a boolean mask or an index array."""
-        return Vehicles(**{f.name: getattr(self, f.name)[index] for f in dataclasses.fields(self)})
+        return Vehicles(self.floats[:, index], self.ints[:, index])
 
     def extend(self, other: Vehicles) -> Vehicles:
         """A new state with ``other``'s vehicles appended."""
         return Vehicles(
-            **{
-                f.name: np.concatenate([getattr(self, f.name), getattr(other, f.name)])
-                for f in dataclasses.fields(self)
-            }
+            np.concatenate([self.floats, other.floats], axis=1),
+            np.concatenate([self.ints, other.ints], axis=1),
         )
 
     @property
@@ -78,18 +94,19 @@ class Vehicles:
         return self.status >= LaneChangeStatus.CHANGING
 
 
-def _dtype(name: str) -> type:
-    if name in ("rejected_logged", "remove"):
-        return np.bool_
-    if name in (
-        "world",
-        "vehicle_id",
-        "status",
-        "origin_lane",
-        "target_lane",
-        "episode_id",
-        "episode_start_step",
-        "episode_kind",
-    ):
-        return np.int64
-    return np.float64
+def _row(table: str, i: int) -> property:
+    """A field as a view of its row; assigning (``veh.s_m += ds``) writes the row in place."""
+
+    def get(self: Vehicles) -> np.ndarray:
+        return getattr(self, table)[i]
+
+    def set_(self: Vehicles, value: np.ndarray) -> None:
+        getattr(self, table)[i] = value
+
+    return property(get, set_)
+
+
+for _i, _name in enumerate(FLOAT_FIELDS):
+    setattr(Vehicles, _name, _row("floats", _i))
+for _i, _name in enumerate(INT_FIELDS):
+    setattr(Vehicles, _name, _row("ints", _i))

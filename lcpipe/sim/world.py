@@ -113,6 +113,8 @@ class Simulator:
         self.next_vehicle_id = np.ones(self.n_worlds, dtype=np.int64)
         self.next_episode_id = 1
         self._events = _EventBuffer()
+        self._index: LaneIndex | None = None
+        self._arrivals: Vehicles | None = None  # departures, joined at the next step's start
         self._pending_final: list[tuple[np.ndarray | None, dict[str, np.ndarray]]] = []
 
     @property
@@ -128,7 +130,7 @@ class Simulator:
         road = self.road
         self._remove_departed()
         v = self.veh
-        index = LaneIndex.build(
+        self._index = index = LaneIndex.build(
             v.world,
             v.s_m,
             v.d_m,
@@ -153,7 +155,7 @@ class Simulator:
         self._check_waiting(index)
 
         accel = self._longitudinal_accel(index)
-        agents = np.flatnonzero(v.is_agent & ~v.remove)
+        agents = np.flatnonzero(v.is_agent & (v.remove == 0))
         fields = self._agent_fields(agents, accel)
         yaw_accel = np.zeros(len(agents))
         if len(agents):
@@ -184,14 +186,23 @@ class Simulator:
     def _remove_departed(self) -> None:
         v = self.veh
         left = v.s_m >= self.road.length_m
-        running = np.flatnonzero(left & v.is_agent & ~v.remove)
+        running = np.flatnonzero(left & v.is_agent & (v.remove == 0))
         if len(running):
             # Removed before this step's acceleration exists: the final row keeps the last one.
             rows = self._finish(running, "truncated")
             rows["accel_mps2"] = v.accel_mps2[running]
             self._pending_final.append((None, rows))
         self._events.add(EventKind.LEFT, v, np.flatnonzero(left))
-        self.veh = v.take(~(left | v.remove))
+        # Keep the vehicles in last step's sorted order (departures appended), so this step's
+        # sort sees nearly sorted keys.
+        order = np.arange(len(v))
+        if self._index is not None:
+            built = len(self._index.primary_position)
+            order = np.concatenate([self._index.primary_order(), order[built:]])
+        keep = ~(left | (v.remove != 0))
+        self.veh = v.take(order[keep[order]])
+        if self._arrivals is not None:
+            self.veh, self._arrivals = self.veh.extend(self._arrivals), None
 
     # -- C. collisions ------------------------------------------------------------------------
 
@@ -212,7 +223,7 @@ class Simulator:
         collided[leader] = True
         for me, other in ((follower, leader), (leader, follower)):
             self._events.add(EventKind.COLLISION, v, me, other_vehicle_id=v.vehicle_id[other])
-        v.remove |= collided
+        v.remove[collided] = 1
         return collided
 
     # -- D. end of manoeuvres ----------------------------------------------------------------
@@ -335,15 +346,15 @@ class Simulator:
 
     def _check_waiting(self, index: LaneIndex) -> None:
         v = self.veh
-        waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING) & ~v.remove)
+        waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING) & (v.remove == 0))
         room = v.s_m[waiting] < self.road.length_m - self.cfg.lane_change.road_end_margin_m
         ok = self._gap_ok(index, waiting) & room
         accepted, rejected = waiting[ok], waiting[~ok]
         self._events.add(EventKind.GAP_ACCEPTED, v, accepted)
         self._start_episodes(accepted, v.target_lane[accepted], EpisodeKind.LANE_CHANGE)
-        first = rejected[~v.rejected_logged[rejected]]
+        first = rejected[v.rejected_logged[rejected] == 0]
         self._events.add(EventKind.GAP_REJECTED, v, first)
-        v.rejected_logged[first] = True
+        v.rejected_logged[first] = 1
         v.timer_s[rejected] -= self.dt_s
         expired = rejected[v.timer_s[rejected] <= 0.0]
         self._events.add(EventKind.COMMAND_EXPIRED, v, expired)
@@ -357,14 +368,20 @@ class Simulator:
         """IDM/IDM+ toward the leader; lane changers take the min over both lanes' leaders."""
         v = self.veh
         length = self.cfg.traffic.vehicle_length_m
-        lane = self.road.lane_of(v.d_m)
-        agent = v.is_agent
-        lane = np.where(agent, v.origin_lane, lane)
-        accel = self._idm_toward(index, np.arange(len(v)), lane, length)
-        changers = np.flatnonzero(agent)
+        lead = index.primary_leader()
+        accel = idm_acceleration(
+            v.speed_mps,
+            gap_to(lead, v.s_m, v.s_m, length, ahead=True),
+            value_of(lead, v.speed_mps, 0.0),
+            v.desired_speed_mps,
+            **self._idm,
+        )
+        changers = np.flatnonzero(v.is_agent)
         if len(changers):
-            toward_target = self._idm_toward(index, changers, v.target_lane[changers], length)
-            accel[changers] = np.minimum(accel[changers], toward_target)
+            accel[changers] = np.minimum(
+                self._idm_toward(index, changers, v.origin_lane[changers], length),
+                self._idm_toward(index, changers, v.target_lane[changers], length),
+            )
         return accel
 
     def _idm_toward(
@@ -519,7 +536,7 @@ class Simulator:
         self.next_departure_s[due_world, due_lane] = t_next + self.rng.uniform(
             *tr.departure_interval_s, size=n
         )
-        self.add_vehicles(due_world, due_lane, np.zeros(n), speed0, v0)
+        self._arrivals = self._new_vehicles(due_world, due_lane, np.zeros(n), speed0, v0)
 
     # -- placing vehicles by hand (tests, notebooks) ------------------------------------------
 
@@ -531,40 +548,41 @@ class Simulator:
         speed_mps: np.ndarray,
         desired_speed_mps: np.ndarray,
     ) -> np.ndarray:
-        """Insert lane-keeping vehicles on lane centres; returns their vehicle ids.
+        """Insert lane-keeping vehicles on lane centres now; returns their vehicle ids.
 
         ``world`` must be sorted (ids are numbered per world in order)."""
+        new = self._new_vehicles(world, lane, s_m, speed_mps, desired_speed_mps)
+        self.veh = self.veh.extend(new)
+        return new.vehicle_id.copy()
+
+    def _new_vehicles(
+        self,
+        world: np.ndarray,
+        lane: np.ndarray,
+        s_m: np.ndarray,
+        speed_mps: np.ndarray,
+        desired_speed_mps: np.ndarray,
+    ) -> Vehicles:
+        """New lane-keeping vehicles with fresh ids (their ENTERED events logged)."""
         world = np.asarray(world, dtype=np.int64)
         lane = np.asarray(lane, dtype=np.int64)
         n = len(world)
         rank = np.arange(n) - np.searchsorted(world, world)
         ids = self.next_vehicle_id[world] + rank
         np.add.at(self.next_vehicle_id, world, 1)
-        zeros = np.zeros(n)
-        new = Vehicles(
+        new = Vehicles.new(
+            n,
             world=world,
             vehicle_id=ids,
-            s_m=np.asarray(s_m, dtype=np.float64).copy(),
+            s_m=s_m,
             d_m=self.road.lane_center_m(lane),
-            heading_rad=zeros.copy(),
-            yaw_rate_radps=zeros.copy(),
-            speed_mps=np.asarray(speed_mps, dtype=np.float64).copy(),
-            accel_mps2=zeros.copy(),
-            desired_speed_mps=np.asarray(desired_speed_mps, dtype=np.float64).copy(),
-            status=np.zeros(n, dtype=np.int64),
+            speed_mps=speed_mps,
+            desired_speed_mps=desired_speed_mps,
             origin_lane=lane,
-            target_lane=lane.copy(),
-            timer_s=zeros.copy(),
-            episode_id=np.zeros(n, dtype=np.int64),
-            episode_start_step=np.zeros(n, dtype=np.int64),
-            episode_kind=np.zeros(n, dtype=np.int64),
-            initial_deviation_m=zeros.copy(),
-            rejected_logged=np.zeros(n, dtype=bool),
-            remove=np.zeros(n, dtype=bool),
+            target_lane=lane,
         )
-        self.veh = self.veh.extend(new)
         self._events.add(EventKind.ENTERED, new, np.arange(n))
-        return ids
+        return new
 
     def command(self, world: int, vehicle_id: int, target_lane: int) -> None:
         """Command one vehicle to change to ``target_lane`` (as the decision module would)."""
@@ -574,7 +592,7 @@ class Simulator:
         v.origin_lane[which] = v.target_lane[which]
         v.target_lane[which] = target_lane
         v.timer_s[which] = self.cfg.lane_change.command_wait_s
-        v.rejected_logged[which] = False
+        v.rejected_logged[which] = 0
         self._events.add(EventKind.COMMANDED, v, np.array([which]))
 
 

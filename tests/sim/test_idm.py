@@ -26,11 +26,12 @@ def test_follower_settles_at_equilibrium_gap(simulator, model):
     for _ in range(2000):
         sim.step(commands=False)
     v = sim.veh
-    gap = v.s_m[0] - v.s_m[1] - sim.cfg.traffic.vehicle_length_m
+    lead, follow = (np.flatnonzero(v.vehicle_id == i)[0] for i in (1, 2))
+    gap = v.s_m[lead] - v.s_m[follow] - sim.cfg.traffic.vehicle_length_m
     expected = equilibrium_gap_m(
         v_lead, v0_follow, time_headway_s=1.2, min_gap_m=2.0, accel_exponent=4.0, model=model
     )
-    assert v.speed_mps[1] == pytest.approx(v_lead, abs=0.01)
+    assert v.speed_mps[follow] == pytest.approx(v_lead, abs=0.01)
     assert gap == pytest.approx(expected, rel=0.01)
     if model == "idm":
         assert expected == pytest.approx((2.0 + 20.0 * 1.2) / np.sqrt(1 - (20 / 30) ** 4))

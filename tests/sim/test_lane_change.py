@@ -34,7 +34,7 @@ def test_baseline_completes_lane_change_within_comfort(simulator, policy, road, 
     assert EventKind.COLLISION not in events and EventKind.ABORTED not in events
     # On the target-lane centre afterwards.
     lane_width = sim.cfg.road.lane_width_m
-    assert sim.veh.d_m[0] == pytest.approx((target + 0.5) * lane_width)
+    assert sim.veh.d_m[sim.veh.vehicle_id == 1][0] == pytest.approx((target + 0.5) * lane_width)
     final = agents["final"]
     assert abs(agents["lateral_deviation_m"][final][0]) < sim.cfg.lane_change.done_lateral_error_m
     # Lateral acceleration relative to the lane: v·(ω − κ·v) within ISO comfort 3 m/s².

@@ -1,0 +1,202 @@
+"""The ``lcpipe`` command line: parses options, loads config, calls one entry function per command.
+
+Library code raises :class:`~lcpipe.errors.LcpipeError` subclasses with one-line messages; this is
+the only place that turns them into ``error: ...`` on stderr and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from lcpipe import config
+from lcpipe.config import ScenarioConfig
+from lcpipe.errors import LcpipeError
+
+app = typer.Typer(
+    help="lcpipe: simulate lane changes, train quadratic-Q controllers, evaluate them.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
+app.add_typer(config_app, name="config")
+console = Console(stderr=True)
+out_console = Console()
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="scenario TOML (configs/*.toml)")]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--set", help="dotted override KEY=VALUE, e.g. traffic.departure_interval_s=[4,8]"
+    ),
+]
+
+
+def user_errors(fn: F) -> F:
+    """Turn library errors into a one-line message and exit code 1 (2 for a Ctrl-C)."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except LcpipeError as exc:
+            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+            raise typer.Exit(1) from None
+        except KeyboardInterrupt:
+            console.print("[bold red]interrupted[/]")
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def load_scenario(path: Path | None, overrides: list[str] | None) -> ScenarioConfig:
+    return config.load(ScenarioConfig, path, overrides or [])
+
+
+@config_app.command("show")
+@user_errors
+def config_show(
+    config_path: Annotated[Path | None, typer.Option("--config", "-c")] = None,
+    overrides: SetOpt = None,
+    kind: Annotated[str, typer.Option(help="scenario | train | eval")] = "scenario",
+) -> None:
+    """Print the resolved config (defaults + file + overrides) as TOML."""
+    cls = _config_class(kind)
+    out_console.print(config.to_toml(config.load(cls, config_path, overrides or [])), end="")
+
+
+def _config_class(kind: str) -> type:
+    if kind == "scenario":
+        return ScenarioConfig
+    if kind == "train":
+        from lcpipe.rl.config import TrainConfig
+
+        return TrainConfig
+    if kind == "eval":
+        from lcpipe.eval.config import EvalConfig
+
+        return EvalConfig
+    raise typer.BadParameter(f"--kind {kind!r}: use scenario, train or eval")
+
+
+@app.command()
+@user_errors
+def simulate(
+    config_path: ConfigOpt = Path("configs/paper.toml"),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="dataset folder, e.g. datasets/paper")
+    ] = Path("datasets/paper"),
+    seed: Annotated[int, typer.Option(help="base seed; shard k uses SeedSequence(seed, k)")] = 0,
+    duration_s: Annotated[
+        float | None, typer.Option("--duration-s", help="logged simulated time per shard [s]")
+    ] = None,
+    lane_changes: Annotated[
+        int | None, typer.Option("--lane-changes", help="stop after this many lane changes in all")
+    ] = None,
+    policy: Annotated[
+        str | None, typer.Option(help="pd | quintic | path of a trained checkpoint")
+    ] = None,
+    explore_noise: Annotated[
+        float | None, typer.Option("--explore-noise", help="exploration noise std [rad/s^2]")
+    ] = None,
+    noise_kind: Annotated[str, typer.Option(help="gaussian | ou")] = "gaussian",
+    shards: Annotated[int, typer.Option(min=1, help="independent shards (one file each)")] = 2,
+    workers: Annotated[
+        int | None, typer.Option(min=1, help="worker processes (default: the machine's cores)")
+    ] = None,
+    foxglove: Annotated[bool, typer.Option(help="add a foxglove.SceneUpdate /scene topic")] = False,
+    overwrite: Annotated[bool, typer.Option(help="replace an existing dataset")] = False,
+    overrides: SetOpt = None,
+) -> None:
+    """Simulate the scenario and log every step to MCAP shards forming a dataset."""
+    from lcpipe.sim.runner import simulate_dataset
+
+    extra = list(overrides or [])
+    if duration_s is not None:
+        extra.append(f"run.duration_s={duration_s}")
+    if policy is not None:
+        extra.append(f"behaviour.policy='{policy}'")
+    if explore_noise is not None:
+        extra += [f"behaviour.noise='{noise_kind}'", f"behaviour.noise_std_radps2={explore_noise}"]
+    cfg = load_scenario(config_path, extra)
+    factory = _policy_factory(cfg.behaviour.policy)
+    steps_per_shard = round(cfg.run.duration_s / cfg.run.dt_s)
+    total = lane_changes if lane_changes is not None else steps_per_shard * shards
+    with _progress() as bar:
+        task = bar.add_task("simulating", total=total, lane_changes=0)
+        state: dict[int, tuple[int, int]] = {}
+
+        def on_progress(shard: int, steps: int, lcs: int) -> None:
+            state[shard] = (steps, lcs)
+            done_steps = sum(s for s, _ in state.values())
+            done_lcs = sum(c for _, c in state.values())
+            bar.update(
+                task,
+                completed=done_lcs if lane_changes is not None else done_steps,
+                lane_changes=done_lcs,
+            )
+
+        summary = simulate_dataset(
+            cfg,
+            out,
+            seed=seed,
+            shards=shards,
+            workers=workers,
+            lane_changes=lane_changes,
+            policy_name=cfg.behaviour.policy,
+            policy_factory=factory,
+            foxglove=foxglove,
+            overwrite=overwrite,
+            progress=on_progress,
+        )
+    table = Table(title=f"dataset {summary.dataset}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("shards", str(summary.shards))
+    table.add_row("simulated time (all worlds, per world)", f"{summary.simulated_time_s:,.1f} s")
+    table.add_row("worlds per shard", str(cfg.run.worlds))
+    table.add_row("vehicle-steps", f"{summary.vehicle_steps:,}")
+    for name, n in summary.lane_changes.items():
+        table.add_row(f"lane changes {name}", f"{n:,}")
+    table.add_row("bytes written", f"{summary.bytes_written / 1e6:,.2f} MB")
+    table.add_row("wall time", f"{summary.wall_s:,.1f} s")
+    table.add_row("throughput", f"{summary.vehicle_steps_per_s:,.0f} vehicle-steps/s")
+    out_console.print(table)
+
+
+def _policy_factory(policy: str) -> Any:
+    """A picklable behaviour-policy factory: a baseline, or a trained checkpoint."""
+    from lcpipe.sim.runner import baseline_policy
+
+    if policy in ("pd", "quintic"):
+        return baseline_policy
+    from lcpipe.rl.policy import checkpoint_policy_factory
+
+    return checkpoint_policy_factory(Path(policy))
+
+
+def _progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("lane changes {task.fields[lane_changes]}"),
+        TimeRemainingColumn(),
+        console=console,
+        transient=False,
+        disable=not sys.stderr.isatty(),
+    )
+
+
+def main() -> None:  # pragma: no cover - console entry point
+    app()

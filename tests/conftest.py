@@ -37,3 +37,25 @@ def simulator() -> Callable[..., Simulator]:
         return Simulator(cfg, np.random.default_rng(seed), baseline(cfg, policy))
 
     return make
+
+
+TINY = (
+    "run.worlds=4",
+    "run.warmup_s=30",
+    "run.duration_s=20",
+    "lane_change.command_rate_per_s=0.1",
+)
+
+
+@pytest.fixture
+def tiny_dataset(tmp_path):
+    """Factory: simulate a tiny dataset (4 worlds × 20 s per shard) into ``tmp_path``."""
+    from lcpipe.sim.runner import simulate_dataset
+
+    def make(name: str = "tiny", *overrides: str, shards: int = 2, seed: int = 0, **kwargs):
+        cfg = make_scenario(*TINY, *overrides)
+        out = tmp_path / name
+        simulate_dataset(cfg, out, seed=seed, shards=shards, workers=1, **kwargs)
+        return out
+
+    return make

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lcpipe.data import AGENTS, EVENTS, TRAFFIC, ShardWriter, read_shard
+from lcpipe.data import AGENTS, EVENTS, ShardWriter, read_shard
 
 
 def make_steps(
@@ -119,7 +119,8 @@ def main() -> None:
             best = min(best, time.perf_counter() - t0)
         size = path.stat().st_size
         print(
-            f"write: {vehicles / best / 1e6:.2f} M vehicle-steps/s, {args.steps / best:.0f} steps/s "
+            f"write: {vehicles / best / 1e6:.2f} M vehicle-steps/s, "
+            f"{args.steps / best:.0f} steps/s "
             f"({best:.2f} s, {size / 1e6:.1f} MB, {size / vehicles:.1f} B/vehicle-step)"
         )
 
@@ -144,9 +145,15 @@ def main() -> None:
             with open(path, "rb") as f:
                 reader = make_reader(f, decoder_factories=[DecoderFactory()])
                 for _, _, _, msg in reader.iter_decoded_messages(topics=["/agents"]):
-                    rows += len(np.asarray(msg.speed_mps))
+                    cols = {
+                        c.name: np.asarray(getattr(msg, c.name), c.dtype) for c in AGENTS.columns
+                    }
+                    rows += len(cols["world"])
             dt = time.perf_counter() - t0
-            print(f"stock mcap_protobuf read /agents: {rows / dt / 1e6:.2f} M rows/s ({dt:.2f} s)")
+            print(
+                f"stock mcap + mcap_protobuf, /agents, every field to numpy: "
+                f"{rows / dt / 1e6:.2f} M rows/s ({dt:.2f} s)"
+            )
 
     # small messages: one world per message, per-message overhead dominates
     steps = make_steps(2000, 1, args.vehicles, args.agents_per_world)

@@ -12,6 +12,12 @@ Two paths:
   recovering every message of every complete chunk whose CRC holds. A record whose header makes no
   sense (a flipped bit in a length) is skipped by searching for the next chunk header.
 
+Messages: MCAP records are parsed here (``opcode u8, length u64, body``); each step message is
+split into its fields' packed payloads by a twin protobuf class whose repeated fields are declared
+``bytes`` (the C parser does the tag walk; a Python walker takes over for anything it does not
+account for exactly), and every field's payloads, joined over all messages, are decoded at once
+by the numpy decoder (``np.frombuffer`` for fixed-width fields, vectorized varints).
+
 Neither path raises on a truncated or corrupt shard: lost chunks are skipped, ``recovered`` is set
 and ``warning`` says how many messages per topic were recovered and how many bytes were
 unreadable. :class:`~lcpipe.errors.DataFormatError` is raised only for a file that is not an
@@ -24,16 +30,20 @@ strings are ``u32 length + UTF-8``; maps are ``u32 byte length + entries``.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import mmap
+import operator
 import os
 import struct
 import zlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zstandard
+from google.protobuf import descriptor_pb2, descriptor_pool, message, message_factory
 
 from lcpipe.errors import DataFormatError
 
@@ -123,83 +133,151 @@ def _varint(buf: bytes, pos: int) -> tuple[int, int]:
             raise _MalformedError("varint longer than 10 bytes")
 
 
+@functools.cache
+def _raw_class(spec: MessageSpec) -> Any:
+    """A twin of ``spec``'s message with every packed field declared ``bytes``.
+
+    A packed repeated field is on the wire exactly a length-delimited field, so protobuf's C
+    parser (upb) splits a step message into its fields' raw payloads, which the numpy decoder
+    then decodes. (The Python walker :meth:`_TopicColumns._walk` does the same, slower; it takes
+    over for any message whose bytes the twin does not account for exactly.)
+    """
+    fdp = descriptor_pb2.FieldDescriptorProto
+    fd = descriptor_pb2.FileDescriptorProto(
+        name=f"lcpipe_raw/{spec.name}.proto", package="lcpipe_raw", syntax="proto3"
+    )
+    md = fd.message_type.add(name=spec.name)
+    for f in spec.fields:
+        md.field.add(
+            name=f.name,
+            number=f.number,
+            type=fdp.TYPE_BYTES if f.repeated else f.type.descriptor_type,  # type: ignore[arg-type]
+            label=fdp.LABEL_OPTIONAL,
+        )
+    pool = descriptor_pool.DescriptorPool()
+    pool.Add(fd)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(f"lcpipe_raw.{spec.name}"))
+
+
 class _TopicColumns:
-    """Gathers the packed payloads of one topic's messages; :meth:`finish` decodes them."""
+    """Gathers the packed payloads of one topic's messages; :meth:`finish` decodes them.
+
+    Per chunk (:meth:`add_chunk`) each message is split into its fields' payloads — by the
+    ``bytes`` twin class (C speed) or by the Python walker — and each field's payloads are
+    joined into one buffer per chunk, with their byte lengths per message.
+    """
 
     def __init__(self, spec: MessageSpec) -> None:
         self.spec = spec
         self.cols = spec.columns
-        self.index = {f.number: i for i, f in enumerate(self.cols)}
-        self.slices: list[list[memoryview]] = [[] for _ in self.cols]
-        self.lengths: list[list[int]] = [[] for _ in self.cols]
-        self.steps: list[int] = []
-        self.times: list[float] = []
+        self.by_tag = {(f.number << 3) | 2: i for i, f in enumerate(self.cols)}
+        self.raw = _raw_class(spec)
+        self.get_payloads = operator.attrgetter(*spec.column_names)
+        self.pieces: list[list[Any]] = [[] for _ in self.cols]
+        self.lengths: list[list[np.ndarray]] = [[] for _ in self.cols]
+        self.steps: list[np.ndarray] = []
+        self.times: list[np.ndarray] = []
+        self.messages = 0
 
-    def add(self, buf: bytes, view: memoryview, pos: int, end: int) -> None:
-        """Walk one message ``buf[pos:end]``."""
-        index = self.index
+    def add_chunk(self, records: bytes, starts: list[int], ends: list[int]) -> None:
+        """Add the messages ``records[starts[k]:ends[k]]`` (message data) of one chunk."""
+        view = memoryview(records)
+        raw = self.raw
+        get_payloads = self.get_payloads
+        rows: list[tuple[Any, ...]] = []
+        steps: list[int] = []
+        times: list[float] = []
+        for pos, end in zip(starts, ends, strict=True):
+            try:
+                m = raw.FromString(view[pos:end])
+                m.DiscardUnknownFields()
+                exact = m.ByteSize() == end - pos
+            except message.DecodeError:
+                exact = False
+            if exact:
+                rows.append(get_payloads(m))
+                steps.append(m.step)
+                times.append(m.time_s)
+            else:  # unknown or repeated fields, or malformed: walk it (raises if malformed)
+                step, time_s, p_starts, p_stops = self._walk(records, pos, end)
+                spans = zip(p_starts, p_stops, strict=True)
+                rows.append(tuple(view[a:z] if z >= 0 else b"" for a, z in spans))
+                steps.append(step)
+                times.append(time_s)
+        n = len(rows)
+        for i, column in enumerate(zip(*rows, strict=True)):
+            self.lengths[i].append(np.fromiter(map(len, column), np.int64, count=n))
+            self.pieces[i].append(b"".join(column))
+        self.steps.append(np.asarray(steps, dtype=np.uint64))
+        self.times.append(np.asarray(times, dtype=np.float64))
+        self.messages += n
+
+    def _walk(self, buf: bytes, pos: int, end: int) -> tuple[int, float, list[int], list[int]]:
+        """Walk one message ``buf[pos:end]`` in Python (tags and lengths of 1-2 bytes inlined):
+        (step, time_s, payload starts, payload stops; stop −1 where a field is absent)."""
+        by_tag = self.by_tag
+        n_cols = len(self.cols)
+        starts = [0] * n_cols
+        stops = [-1] * n_cols
         step = 0
         time_s = 0.0
-        found: dict[int, tuple[int, int]] = {}
         while pos < end:
             tag = buf[pos]
             pos += 1
             if tag >= 0x80:
-                tag, pos = _varint(buf, pos - 1)
+                b = buf[pos]
+                if b < 0x80:
+                    tag = (tag & 0x7F) | (b << 7)
+                    pos += 1
+                else:
+                    tag, pos = _varint(buf, pos - 1)
             wire = tag & 7
             if wire == 2:
                 length = buf[pos]
                 pos += 1
                 if length >= 0x80:
-                    length, pos = _varint(buf, pos - 1)
+                    b = buf[pos]
+                    if b < 0x80:
+                        length = (length & 0x7F) | (b << 7)
+                        pos += 1
+                    else:
+                        length, pos = _varint(buf, pos - 1)
                 stop = pos + length
                 if stop > end:
                     raise _MalformedError("field runs past the end of its message")
-                i = index.get(tag >> 3)
+                i = by_tag.get(tag)
                 if i is not None:
-                    if i in found:
+                    if stops[i] >= 0:
                         raise _MalformedError(f"field {self.cols[i].name} occurs twice")
-                    found[i] = (pos, stop)
+                    starts[i] = pos
+                    stops[i] = stop
                 pos = stop
             elif wire == 1:
-                if tag >> 3 == 2:
+                if tag == 0x11:  # field 2, time_s
                     time_s = _F64.unpack_from(buf, pos)[0]
                 pos += 8
             elif wire == 0:
                 value, pos = _varint(buf, pos)
-                number = tag >> 3
-                if number == 1:
+                if tag == 0x08:  # field 1, step
                     step = value
-                elif number in index:
-                    raise _MalformedError(f"field {self.cols[index[number]].name} is not packed")
+                elif (tag | 2) in by_tag:
+                    name = self.cols[by_tag[tag | 2]].name
+                    raise _MalformedError(f"field {name} is not packed")
             elif wire == 5:
                 pos += 4
             else:
                 raise _MalformedError(f"unsupported wire type {wire}")
         if pos != end:
             raise _MalformedError("message ends inside a field")
-        self.steps.append(step)
-        self.times.append(time_s)
-        slices = self.slices
-        lengths = self.lengths
-        for i in range(len(self.cols)):
-            span = found.get(i)
-            if span is None:
-                lengths[i].append(0)
-            else:
-                slices[i].append(view[span[0] : span[1]])
-                lengths[i].append(span[1] - span[0])
+        return step, time_s, starts, stops
 
     @staticmethod
     def _count_cost(f: FieldSpec) -> int:
         return 0 if f.type.wire_type != 0 else 1 if f.proto_type == "bool" else 2
 
     @staticmethod
-    def _counts(
-        f: FieldSpec, payload: bytearray, column: np.ndarray, lengths: list[int]
-    ) -> np.ndarray:
-        """Rows per message of field ``f`` from its per-message payload byte lengths."""
-        n = np.asarray(lengths, dtype=np.int64)
+    def _counts(f: FieldSpec, payload: bytearray, column: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Rows per message of field ``f`` from its per-message payload byte lengths ``n``."""
         if f.type.wire_type != 0:
             return n // f.dtype.itemsize
         if len(payload) == column.size:  # every varint one byte
@@ -208,14 +286,9 @@ class _TopicColumns:
         offsets = np.concatenate(([0], np.cumsum(n)))
         return term[offsets[1:]] - term[offsets[:-1]]
 
-    @property
-    def messages(self) -> int:
-        return len(self.steps)
-
     def finish(self) -> dict[str, np.ndarray]:
         """Decode every field over all messages; check each message's fields have equal rows."""
-        n_msgs = len(self.steps)
-        if n_msgs == 0:
+        if self.messages == 0:
             return empty_columns(self.spec)
         out: dict[str, np.ndarray] = {}
         counts_ref: np.ndarray | None = None
@@ -226,10 +299,11 @@ class _TopicColumns:
         order = sorted(range(len(self.cols)), key=lambda i: self._count_cost(self.cols[i]))
         for i in order:
             f = self.cols[i]
-            payload = bytearray().join(self.slices[i])
+            payload = bytearray().join(self.pieces[i])
+            lengths = np.concatenate(self.lengths[i])
             column = decode_column(f, payload)
             if counts_ref is None:
-                counts_ref = self._counts(f, payload, column, self.lengths[i])
+                counts_ref = self._counts(f, payload, column, lengths)
                 ref_name = f.name
                 total = int(counts_ref.sum())
             elif f.type.wire_type != 0 and column.size != total:
@@ -238,9 +312,7 @@ class _TopicColumns:
                     f"{ref_name} has {total}"
                 )
             elif f.type.wire_type != 0 or len(payload) == column.size:
-                counts = np.asarray(self.lengths[i], dtype=np.int64)
-                if f.type.wire_type != 0:
-                    counts //= f.dtype.itemsize
+                counts = lengths // f.dtype.itemsize if f.type.wire_type != 0 else lengths
                 if not np.array_equal(counts, counts_ref):
                     bad = int(np.flatnonzero(counts != counts_ref)[0])
                     raise DataFormatError(
@@ -254,8 +326,8 @@ class _TopicColumns:
                 )
             out[f.name] = column
         assert counts_ref is not None
-        out["step"] = np.repeat(np.asarray(self.steps, dtype=np.uint64), counts_ref)
-        out["time_s"] = np.repeat(np.asarray(self.times, dtype=np.float64), counts_ref)
+        out["step"] = np.repeat(np.concatenate(self.steps), counts_ref)
+        out["time_s"] = np.repeat(np.concatenate(self.times), counts_ref)
         return {name: out[name] for name in (*self.spec.column_names, "step", "time_s")}
 
 
@@ -439,7 +511,6 @@ class _Reader:
             raise DataFormatError(f"{self.path}: malformed chunk at offset {start}: {exc}") from exc
 
     def parse_chunk_records(self, records: bytes) -> None:
-        view = memoryview(records)
         pos = 0
         end = len(records)
         acc = self.acc
@@ -447,6 +518,7 @@ class _Reader:
         unpack_msg = _MESSAGE_HEADER.unpack_from
         unpack_rec = _RECORD_HEADER.unpack_from
         topic_of = self.topic_of
+        spans: dict[str, tuple[list[int], list[int]]] = {t: ([], []) for t in acc}
         while pos < end:
             opcode, length = unpack_rec(records, pos)
             body = pos + 9
@@ -458,14 +530,18 @@ class _Reader:
                 topic = topic_of.get(channel_id) or self.topic(channel_id)
                 if topic is not None:
                     found[topic] = found.get(topic, 0) + 1
-                    a = acc.get(topic)
-                    if a is not None:
-                        a.add(records, view, body + 22, stop)
+                    span = spans.get(topic)
+                    if span is not None:
+                        span[0].append(body + 22)
+                        span[1].append(stop)
             elif opcode == OP_SCHEMA:
                 self.on_schema(records[body:stop])
             elif opcode == OP_CHANNEL:
                 self.on_channel(records[body:stop])
             pos = stop
+        for topic, (starts, stops) in spans.items():
+            if starts:
+                acc[topic].add_chunk(records, starts, stops)
 
     # -- the two paths -------------------------------------------------------------------------
 

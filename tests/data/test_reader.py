@@ -211,3 +211,74 @@ def test_mcap_that_is_not_a_shard_is_refused(tmp_path):
 def test_unknown_topic(tmp_path, shard_factory):
     with pytest.raises(ValueError, match="/agent"):
         read_shard(shard_factory(), topics=["/agent"])
+
+
+def test_python_walker_agrees_with_the_bytes_twin():
+    from lcpipe.data import MESSAGES, encode_step
+    from lcpipe.data.reader import _TopicColumns
+
+    from .conftest import random_columns
+
+    rng = np.random.default_rng(5)
+    for spec in MESSAGES:
+        acc = _TopicColumns(spec)
+        for n in (0, 1, 9, 200):
+            data = encode_step(spec, n, n * 0.5, random_columns(spec, n, rng))
+            step, time_s, starts, stops = acc._walk(data, 0, len(data))
+            twin = acc.raw.FromString(data)
+            assert (step, time_s) == (twin.step, twin.time_s)
+            walked = tuple(data[a:z] if z >= 0 else b"" for a, z in zip(starts, stops, strict=True))
+            assert walked == acc.get_payloads(twin)
+
+
+def _shard_with_messages(path, messages: dict[str, list[bytes]]) -> None:
+    """A shard written with the stock writer from given message payloads."""
+    from lcpipe.data import schema_data
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        channels = {}
+        for topic, spec in TOPICS.items():
+            sid = w.register_schema(spec.full_name, "protobuf", schema_data(topic))
+            channels[topic] = w.register_channel(topic, "protobuf", sid)
+        w.add_metadata("lcpipe.shard", {"format_version": "1"})
+        for k in range(len(messages["/agents"])):
+            for topic, payloads in messages.items():
+                w.add_message(channels[topic], k * 100_000_000, payloads[k], k * 100_000_000)
+        w.add_metadata("lcpipe.shard_summary", {"complete": "true"})
+        w.finish()
+
+
+def test_unknown_fields_are_skipped(tmp_path):
+    from lcpipe.data import encode_step
+    from lcpipe.data.encode import varint_bytes
+
+    steps = make_steps(20)
+    unknown = varint_bytes(99 << 3) + varint_bytes(12345) + varint_bytes((98 << 3) | 2) + b"\x02ab"
+    messages = {
+        topic: [encode_step(TOPICS[topic], s[0], s[1], s[i]) + unknown for s in steps]
+        for i, topic in enumerate(TOPICS, start=2)
+    }
+    path = tmp_path / "future-fields.mcap"
+    _shard_with_messages(path, messages)
+    data = read_shard(path, topics=TOPICS)
+    assert data.complete
+    for topic in TOPICS:
+        assert_columns_equal(data.columns[topic], expected_columns(steps, topic))
+
+
+def test_inconsistent_row_counts_are_a_format_error(tmp_path):
+    from lcpipe.data import AGENTS, encode_step
+    from lcpipe.data.encode import varint_bytes
+
+    from .conftest import random_columns
+
+    good = random_columns(AGENTS, 3, np.random.default_rng(0))
+    whole = encode_step(AGENTS, 0, 0.0, good)
+    tag = varint_bytes((AGENTS.columns[-1].number << 3) | 2)  # the last field, 'collided'
+    bad = whole[: whole.rindex(tag)] + tag + b"\x02\x01\x00"  # 2 rows where the others have 3
+    path = tmp_path / "bad.mcap"
+    _shard_with_messages(path, {"/traffic": [b""], "/agents": [bad], "/events": [b""]})
+    with pytest.raises(DataFormatError, match=r"bad\.mcap.*collided has 2 rows"):
+        read_shard(path)

@@ -1,0 +1,79 @@
+"""Policies built on a :class:`~lcpipe.rl.qnet.QNetwork`: greedy B(s), with or without noise.
+
+* :class:`ExplorationPolicy` is what the trainer hands an online source: observations (n, d) in,
+  ``clip(B(s) + N(0, σ(step)²), ±a_max)`` out, with σ falling linearly over the configured steps.
+* :class:`LearnedPolicy` is the trained controller for the simulator and evaluation: raw
+  per-agent field arrays in (``lcpipe.observation.AGENT_STATE_FIELDS``), greedy yaw accelerations
+  out, the observation built with the checkpoint's spec.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lcpipe.observation import build_observation, spec_fields
+from lcpipe.rl.checkpoint import load_checkpoint
+from lcpipe.rl.config import ExplorationConfig
+from lcpipe.rl.qnet import QNetwork
+
+
+def linear_schedule(start: float, end: float, duration: int, step: int) -> float:
+    """``start`` at step 0, ``end`` from ``duration`` on, linear in between (CleanRL's schedule)."""
+    frac = min(max(step, 0) / duration, 1.0)
+    return start + frac * (end - start)
+
+
+class ExplorationPolicy:
+    """Greedy action plus decaying Gaussian noise, clipped to the action bound."""
+
+    def __init__(self, model: QNetwork, cfg: ExplorationConfig, seed: int = 0) -> None:
+        self.model = model
+        self.cfg = cfg
+        self.rng = np.random.default_rng(seed)
+        self.step = 0
+
+    @property
+    def std(self) -> float:
+        """The current noise std [rad/s^2]."""
+        if self.cfg.kind == "none":
+            return 0.0
+        c = self.cfg
+        return linear_schedule(c.std_start_radps2, c.std_end_radps2, c.decay_steps, self.step)
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Yaw accelerations (n,) float64 [rad/s^2] for observations (n, d)."""
+        with torch.no_grad():
+            b = self.model.greedy(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
+        std = self.std
+        if std > 0.0:
+            b = b + self.rng.normal(0.0, std, size=b.shape)
+        return np.clip(b, -self.model.a_max_cfg, self.model.a_max_cfg)
+
+
+class LearnedPolicy:
+    """A trained quadratic-Q controller: raw agent fields in, greedy yaw accelerations out."""
+
+    def __init__(self, model: QNetwork, spec: str) -> None:
+        if len(spec_fields(spec)) != model.obs_dim:
+            raise ValueError(
+                f"observation spec {spec!r} has {len(spec_fields(spec))} fields, "
+                f"the model takes {model.obs_dim}"
+            )
+        self.model = model.eval()
+        self.spec = spec
+
+    @classmethod
+    def from_checkpoint(cls, path: Path | str) -> LearnedPolicy:
+        """Load a checkpoint (a step folder, or a folder with a ``last`` pointer)."""
+        ckpt = load_checkpoint(Path(path))
+        return cls(ckpt.model, ckpt.config.observation)
+
+    def act(self, fields: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Greedy yaw accelerations B(s) (n,) float64 [rad/s^2] for a batch of agents' fields."""
+        obs = build_observation(fields, self.spec)
+        with torch.inference_mode():
+            return self.model.greedy(torch.from_numpy(obs)).double().numpy()

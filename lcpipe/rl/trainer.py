@@ -1,0 +1,282 @@
+"""Q-learning with the quadratic Q-function: ONE loop for online and offline training.
+
+Read top to bottom (after CleanRL's ``dqn.py``): set-up, then the loop — new data from the source,
+a TD update on a replay minibatch, the target-network update, logging and checkpoints.
+
+The TD target (paper §3.3.4; NAF, Gu et al. 2016): since A(s) < 0, max_a Q(s', a) = C(s'), so
+
+    y = r + γ · (1 − terminated) · C_target(s', terminal = terminated)
+
+computed with the *target* network. A truncated transition (time limit, end of a log) is not a
+terminal one: it bootstraps. The current state s of a stored transition is never terminal, so
+Q(s, a) is evaluated with the terminal flag 0. With ``offline.behaviour_constraint = λ > 0`` the
+loss gains ``λ · mean(((B(s) − a_logged) / a_max)²)``, which keeps the greedy action, and so the
+value C(s) it defines, near the logged actions (TD3+BC, Fujimoto & Gu 2021) against extrapolation
+error (Fujimoto et al. 2019).
+
+Speed: the nets are tiny, so every tensor operation's fixed cost matters. The parameters of the
+online and target networks live in one flat buffer each (:mod:`lcpipe.rl.optim`), making the Adam
+step, the gradient clip and the target update one operation each.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F  # noqa: N812 (the usual alias)
+from torch import Tensor
+
+from lcpipe.config import to_toml
+from lcpipe.errors import CheckpointError, ConfigError, TrainingError
+from lcpipe.observation import spec_fields
+from lcpipe.rl.checkpoint import (
+    LAST,
+    check_resumable,
+    load_checkpoint,
+    save_checkpoint,
+    train_state_part,
+)
+from lcpipe.rl.config import TargetConfig, TrainConfig
+from lcpipe.rl.metrics import METRICS_FILE, MetricsWriter
+from lcpipe.rl.optim import FlatAdam, flatten_parameters
+from lcpipe.rl.policy import ExplorationPolicy
+from lcpipe.rl.qnet import QNetwork
+from lcpipe.rl.replay import Batch, ReplayBuffer
+from lcpipe.rl.source import TransitionSource
+
+CHECKPOINTS = "checkpoints"
+CONFIG_FILE = "config.toml"
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced."""
+
+    run_dir: Path
+    step: int
+    checkpoint: Path
+    model: QNetwork
+    metrics_path: Path
+    updates_per_s: float
+
+
+@dataclass(frozen=True)
+class LossInfo:
+    """The pieces of one update's loss (tensors, detached by the caller when logged)."""
+
+    loss: Tensor  # td_loss + λ · bc_loss, what is minimized
+    td_loss: Tensor
+    bc_loss: Tensor | None  # None when λ = 0
+    q: Tensor  # Q(s, a) of the batch (detached)
+
+
+def default_run_dir(cfg: TrainConfig, root: Path = Path("runs")) -> Path:
+    """``runs/<name>``."""
+    return root / cfg.name
+
+
+def td_target(target: QNetwork, batch: Batch, gamma: float) -> Tensor:
+    """y = r + γ·(1 − terminated)·C_target(s', terminated); truncated transitions bootstrap."""
+    with torch.no_grad():
+        c_next = target.value(batch.next_obs, batch.terminated)
+        return batch.reward + gamma * (1.0 - batch.terminated) * c_next
+
+
+def compute_loss(model: QNetwork, target: QNetwork, batch: Batch, cfg: TrainConfig) -> LossInfo:
+    """TD loss of Q(s, a) against :func:`td_target`, plus the optional behaviour constraint."""
+    h = model.heads(batch.obs)  # terminal flag 0: s is never terminal
+    q = torch.addcmul(h.C, h.A, (h.B - batch.action).square())
+    y = td_target(target, batch, cfg.gamma)
+    td = F.huber_loss(q, y, delta=cfg.huber_delta) if cfg.loss == "huber" else F.mse_loss(q, y)
+    lam = cfg.offline.behaviour_constraint
+    if lam > 0.0:
+        bc = ((h.B - batch.action) / model.a_max_cfg).square().mean()
+        loss = td + lam * bc
+    else:
+        bc, loss = None, td
+    return LossInfo(loss=loss, td_loss=td, bc_loss=bc, q=q.detach())
+
+
+def update_target(target_flat: Tensor, flat: Tensor, cfg: TargetConfig, step: int) -> None:
+    """Soft (Polyak, every update) or periodic (hard copy every ``interval``) target update."""
+    with torch.no_grad():
+        if cfg.kind == "soft":
+            target_flat.lerp_(flat, cfg.tau)
+        elif step % cfg.interval == 0:
+            target_flat.copy_(flat)
+
+
+def train(
+    cfg: TrainConfig,
+    source: TransitionSource,
+    run_dir: Path,
+    *,
+    resume: bool = False,
+    on_log: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """Train (or, with ``resume``, continue) a quadratic-Q agent on ``source`` in ``run_dir``.
+
+    Writes ``run_dir/config.toml``, ``run_dir/metrics.jsonl`` and checkpoints under
+    ``run_dir/checkpoints/``. Raises :class:`TrainingError` on a non-finite loss (the last good
+    checkpoint stays in place), :class:`CheckpointError` when resuming with a changed config or
+    starting over a run that already has checkpoints.
+    """
+    # --- set-up -------------------------------------------------------------------------------
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    run_dir = Path(run_dir)
+    ckpt_dir = run_dir / CHECKPOINTS
+    obs_dim = len(spec_fields(cfg.observation))
+    if source.obs_dim != obs_dim:
+        raise ConfigError(
+            f"observation = {cfg.observation!r}: the spec has {obs_dim} dims, "
+            f"the transition source gives {source.obs_dim}"
+        )
+    ckpt = None
+    if resume:
+        ckpt = load_checkpoint(ckpt_dir, train_state=True)
+        check_resumable(ckpt, cfg)
+    elif (ckpt_dir / LAST).exists():
+        raise CheckpointError(
+            f"{ckpt_dir}: this run already has checkpoints; resume it or choose another name"
+        )
+
+    buffer = ReplayBuffer(cfg.replay_capacity, obs_dim, seed=cfg.seed)
+    source.fill(buffer, cfg.learning_starts)
+    if len(buffer) == 0:
+        raise TrainingError("the transition source gave no transitions to learn from")
+
+    model = QNetwork(obs_dim, cfg.network)
+    model.set_normalization(*buffer.obs_stats())
+    target = QNetwork(obs_dim, cfg.network)
+    target.requires_grad_(False)
+    start, last_ckpt = 0, None
+    if ckpt is not None:
+        model.load_state_dict(ckpt.model.state_dict())
+        target.load_state_dict(train_state_part(ckpt, "target"))
+        start, last_ckpt = ckpt.step, ckpt.path
+    else:
+        target.load_state_dict(model.state_dict())
+    flat, grad = flatten_parameters(model)
+    target_flat, _ = flatten_parameters(target)
+    optimizer = FlatAdam(flat, grad, lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
+    policy = ExplorationPolicy(model, cfg.exploration, seed=cfg.seed + 1)
+    if ckpt is not None:
+        try:
+            optimizer.load_state_dict(train_state_part(ckpt, "optim"))
+            buffer.rng.bit_generator.state = ckpt.meta["rng"]["replay"]
+            policy.rng.bit_generator.state = ckpt.meta["rng"]["exploration"]
+        except (KeyError, ValueError, TypeError) as exc:
+            raise CheckpointError(f"{ckpt.path}: corrupt training state ({exc})") from None
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG_FILE).write_text(to_toml(cfg))
+
+    def checkpoint(step: int) -> Path:
+        if not torch.isfinite(flat).all():
+            raise TrainingError(
+                f"step {step}: non-finite weights; not checkpointed (last good: {last_ckpt})"
+            )
+        state = {f"target.{k}": v for k, v in target.state_dict().items()}
+        state.update({f"optim.{k}": v for k, v in optimizer.state_dict().items()})
+        rng = {
+            "replay": buffer.rng.bit_generator.state,
+            "exploration": policy.rng.bit_generator.state,
+        }
+        return save_checkpoint(
+            ckpt_dir,
+            step,
+            cfg,
+            model,
+            train_state=state,
+            dataset_ids=source.dataset_ids,
+            extra_meta={"rng": rng, "buffer_size": len(buffer), "buffer_added": buffer.added},
+        )
+
+    # --- the loop -----------------------------------------------------------------------------
+    sums = {"td_loss": 0.0, "bc_loss": 0.0, "grad_norm": 0.0}
+    n_sum, t_log, rate = 0, time.perf_counter(), 0.0
+    t_start, step = time.perf_counter(), start
+    with MetricsWriter(run_dir / METRICS_FILE, truncate_after=start) as log:
+        for step in range(start + 1, cfg.steps + 1):
+            # 1. new data: an online source takes one simulator step with the exploration policy
+            policy.step = step
+            for episode in source.step(buffer, policy):
+                log.episode(step, episode)
+
+            # 2. TD update on a uniform replay minibatch
+            batch = buffer.sample(cfg.batch_size)
+            info = compute_loss(model, target, batch, cfg)
+            loss_value = info.loss.item()
+            if not math.isfinite(loss_value):
+                raise TrainingError(
+                    f"step {step}: the loss is {loss_value} (non-finite); training stopped, last "
+                    f"good checkpoint: {last_ckpt or 'none yet'}; try a lower optim.lr or "
+                    "optim.grad_clip_norm, or check the rewards and observations of the data"
+                )
+            optimizer.zero_grad()
+            info.loss.backward()
+            grad_norm = optimizer.clip_grad_norm(cfg.optim.grad_clip_norm)
+            if not math.isfinite(grad_norm):
+                raise TrainingError(
+                    f"step {step}: the gradient norm is {grad_norm}; training stopped, last good "
+                    f"checkpoint: {last_ckpt or 'none yet'}; try a lower optim.lr"
+                )
+            optimizer.step()
+
+            # 3. target network
+            update_target(target_flat, flat, cfg.target, step)
+            source.on_update(step)
+
+            # 4. log and checkpoint
+            sums["td_loss"] += loss_value if info.bc_loss is None else info.td_loss.item()
+            sums["bc_loss"] += 0.0 if info.bc_loss is None else info.bc_loss.item()
+            sums["grad_norm"] += grad_norm
+            n_sum += 1
+            if step % cfg.log_interval == 0 or step == cfg.steps:
+                now = time.perf_counter()
+                rate = n_sum / max(now - t_log, 1e-9)
+                record = {k: v / n_sum for k, v in sums.items()}
+                record.update(
+                    mean_q=info.q.mean().item(),
+                    noise_std=policy.std,
+                    updates_per_s=rate,
+                    buffer_size=len(buffer),
+                )
+                log.update(step, **record)
+                if on_log is not None:
+                    on_log({"step": step, **record})
+                sums = dict.fromkeys(sums, 0.0)
+                n_sum, t_log = 0, now
+            if step % cfg.checkpoint_interval == 0:
+                last_ckpt = checkpoint(step)
+
+        if last_ckpt is None or not last_ckpt.name.endswith(f"{step:010d}"):
+            last_ckpt = checkpoint(step)
+    elapsed = time.perf_counter() - t_start
+    return TrainResult(
+        run_dir=run_dir,
+        step=step,
+        checkpoint=last_ckpt,
+        model=model,
+        metrics_path=run_dir / METRICS_FILE,
+        updates_per_s=(step - start) / elapsed if elapsed > 0 else rate,
+    )
+
+
+def resume_training(
+    cfg: TrainConfig,
+    source: TransitionSource,
+    run_dir: Path,
+    *,
+    on_log: Callable[[dict[str, Any]], None] | None = None,
+) -> TrainResult:
+    """``--resume``: continue the run in ``run_dir`` from its ``last`` checkpoint up to
+    ``cfg.steps``; refuses (CheckpointError naming the keys) a config that changed other than
+    ``steps``/``threads``."""
+    return train(cfg, source, run_dir, resume=True, on_log=on_log)

@@ -306,11 +306,6 @@ class _TopicColumns:
                 counts_ref = self._counts(f, payload, column, lengths)
                 ref_name = f.name
                 total = int(counts_ref.sum())
-            elif f.type.wire_type != 0 and column.size != total:
-                raise DataFormatError(
-                    f"{self.spec.topic}: field {f.name} has {column.size} rows in all, "
-                    f"{ref_name} has {total}"
-                )
             elif f.type.wire_type != 0 or len(payload) == column.size:
                 counts = lengths // f.dtype.itemsize if f.type.wire_type != 0 else lengths
                 if not np.array_equal(counts, counts_ref):
@@ -556,7 +551,8 @@ class _Reader:
             return False
         summary_start, offsets_start, crc = struct.unpack_from("<QQI", buf, footer + 9)
         if summary_start == 0:
-            return False  # no summary section: scan
+            self.notes.append("the file has no summary section")
+            return False  # scan it
         if not len(MAGIC) <= summary_start <= footer:
             return False
         if crc != 0 and zlib.crc32(buf[summary_start : footer + 9 + 16]) != crc:

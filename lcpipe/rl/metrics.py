@@ -2,9 +2,9 @@
 
 Two kinds of record, told apart by ``kind``:
 
-* ``"update"``, every ``log_interval`` updates: ``step``, ``td_loss`` (mean over the interval),
-  ``mean_q`` (mean Q(s, a) of the batch of the record's update), ``bc_loss``, ``grad_norm``, ``noise_std``,
-  ``updates_per_s``;
+* ``"update"``, every ``log_interval`` updates: ``step``, ``td_loss``, ``bc_loss`` and
+  ``grad_norm`` (means over the interval), ``mean_q`` (mean Q(s, a) of the record's own batch),
+  ``noise_std``, ``updates_per_s``, ``buffer_size``;
 * ``"episode"``, for every lane change a source reports: ``step``, ``total_reward``,
   ``reward_acce``, ``reward_rate``, ``reward_time`` (paper eq. 6), ``outcome``, ``length_steps``.
 

@@ -55,9 +55,13 @@ class ExplorationPolicy:
 
 
 class LearnedPolicy:
-    """A trained quadratic-Q controller: raw agent fields in, greedy yaw accelerations out."""
+    """A trained quadratic-Q controller: raw agent fields in, greedy yaw accelerations out.
 
-    def __init__(self, model: QNetwork, spec: str) -> None:
+    Fits the simulator's controller interface (``lcpipe.sim.controllers.Policy``: a ``name`` and
+    ``act(fields)``), so it drives data collection and evaluation like the baselines do.
+    """
+
+    def __init__(self, model: QNetwork, spec: str, name: str = "learned") -> None:
         if len(spec_fields(spec)) != model.obs_dim:
             raise ValueError(
                 f"observation spec {spec!r} has {len(spec_fields(spec))} fields, "
@@ -65,12 +69,15 @@ class LearnedPolicy:
             )
         self.model = model.eval()
         self.spec = spec
+        self.name = name
 
     @classmethod
     def from_checkpoint(cls, path: Path | str) -> LearnedPolicy:
         """Load a checkpoint (a step folder, or a folder with a ``last`` pointer)."""
         ckpt = load_checkpoint(Path(path))
-        return cls(ckpt.model, ckpt.config.observation)
+        return cls(
+            ckpt.model, ckpt.config.observation, name=f"learned:{ckpt.config.name}@{ckpt.step}"
+        )
 
     def act(self, fields: Mapping[str, np.ndarray]) -> np.ndarray:
         """Greedy yaw accelerations B(s) (n,) float64 [rad/s^2] for a batch of agents' fields."""

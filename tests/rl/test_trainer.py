@@ -181,7 +181,8 @@ def test_resume_continues_exactly_and_refuses_a_changed_config(tmp_path: Path) -
     train(make_config(steps=20, checkpoint_interval=20), ArraySource(arrays), tmp_path / "b")
     with pytest.raises(CheckpointError, match="already has checkpoints"):
         train(make_config(steps=40), ArraySource(arrays), tmp_path / "b")
-    with pytest.raises(CheckpointError, match=r"gamma \(0\.9 -> 0\.5\), optim\.lr \(0\.01 -> 0\.001\)"):
+    changed = r"gamma \(0\.9 -> 0\.5\), optim\.lr \(0\.01 -> 0\.001\)"
+    with pytest.raises(CheckpointError, match=changed):
         train(
             make_config(steps=40, checkpoint_interval=20, optim__lr=0.001, gamma=0.5),
             ArraySource(arrays),

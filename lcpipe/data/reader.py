@@ -47,7 +47,7 @@ from google.protobuf import descriptor_pb2, descriptor_pool, message, message_fa
 
 from lcpipe.errors import DataFormatError
 
-from .encode import decode_column
+from .encode import decode_column, varint_bytes
 from .schemas import FORMAT_VERSION, TOPICS, FieldSpec, MessageSpec, empty_columns
 from .writer import CHANNEL_IDS, SHARD_METADATA, SUMMARY_METADATA
 
@@ -133,6 +133,15 @@ def _varint(buf: bytes, pos: int) -> tuple[int, int]:
             raise _MalformedError("varint longer than 10 bytes")
 
 
+def _varint_len(values: np.ndarray) -> np.ndarray:
+    """Encoded size in bytes of each non-negative value as a varint."""
+    v = values.astype(np.uint64)
+    size = np.ones(v.shape, np.int64)
+    for k in range(1, 10):
+        size += v >= np.uint64(1 << (7 * k))
+    return size
+
+
 @functools.cache
 def _raw_class(spec: MessageSpec) -> Any:
     """A twin of ``spec``'s message with every packed field declared ``bytes``.
@@ -173,6 +182,7 @@ class _TopicColumns:
         self.by_tag = {(f.number << 3) | 2: i for i, f in enumerate(self.cols)}
         self.raw = _raw_class(spec)
         self.get_payloads = operator.attrgetter(*spec.column_names)
+        self.tag_lens = [len(varint_bytes((f.number << 3) | 2)) for f in self.cols]
         self.pieces: list[list[Any]] = [[] for _ in self.cols]
         self.lengths: list[list[np.ndarray]] = [[] for _ in self.cols]
         self.steps: list[np.ndarray] = []
@@ -180,37 +190,62 @@ class _TopicColumns:
         self.messages = 0
 
     def add_chunk(self, records: bytes, starts: list[int], ends: list[int]) -> None:
-        """Add the messages ``records[starts[k]:ends[k]]`` (message data) of one chunk."""
+        """Add the messages ``records[starts[k]:ends[k]]`` (message data) of one chunk.
+
+        Each message is split by the ``bytes`` twin; a message whose size the split does not
+        account for exactly (unknown fields, a field split in two, unpacked encoding, or bytes
+        the twin cannot parse) is walked in Python instead, which skips unknown fields and
+        raises on anything malformed.
+        """
         view = memoryview(records)
         raw = self.raw
         get_payloads = self.get_payloads
+        empty = (b"",) * len(self.cols)
         rows: list[tuple[Any, ...]] = []
         steps: list[int] = []
         times: list[float] = []
-        for pos, end in zip(starts, ends, strict=True):
+        failed: list[int] = []
+        for k, (pos, end) in enumerate(zip(starts, ends, strict=True)):
             try:
                 m = raw.FromString(view[pos:end])
-                m.DiscardUnknownFields()
-                exact = m.ByteSize() == end - pos
             except message.DecodeError:
-                exact = False
-            if exact:
-                rows.append(get_payloads(m))
-                steps.append(m.step)
-                times.append(m.time_s)
-            else:  # unknown or repeated fields, or malformed: walk it (raises if malformed)
-                step, time_s, p_starts, p_stops = self._walk(records, pos, end)
-                spans = zip(p_starts, p_stops, strict=True)
-                rows.append(tuple(view[a:z] if z >= 0 else b"" for a, z in spans))
-                steps.append(step)
-                times.append(time_s)
-        n = len(rows)
+                failed.append(k)
+                rows.append(empty)
+                steps.append(0)
+                times.append(0.0)
+                continue
+            rows.append(get_payloads(m))
+            steps.append(m.step)
+            times.append(m.time_s)
+        step_arr = np.asarray(steps, dtype=np.uint64)
+        time_arr = np.asarray(times, dtype=np.float64)
+        lengths = self._lengths(rows)
+        size = np.zeros(len(rows), np.int64)
+        for tag_len, n in zip(self.tag_lens, lengths, strict=True):
+            size += np.where(n > 0, tag_len + _varint_len(n) + n, 0)
+        size += np.where(step_arr != 0, 1 + _varint_len(step_arr), 0)
+        size += np.where(time_arr.view(np.uint64) != 0, 9, 0)
+        redo = set(failed) | set(np.flatnonzero(size != np.subtract(ends, starts)).tolist())
+        for k in sorted(redo):
+            step, time_s, p_starts, p_stops = self._walk(records, starts[k], ends[k])
+            spans = zip(p_starts, p_stops, strict=True)
+            rows[k] = tuple(view[a:z] if z >= 0 else b"" for a, z in spans)
+            step_arr[k] = step
+            time_arr[k] = time_s
+        if redo:
+            lengths = self._lengths(rows)
         for i, column in enumerate(zip(*rows, strict=True)):
-            self.lengths[i].append(np.fromiter(map(len, column), np.int64, count=n))
+            self.lengths[i].append(lengths[i])
             self.pieces[i].append(b"".join(column))
-        self.steps.append(np.asarray(steps, dtype=np.uint64))
-        self.times.append(np.asarray(times, dtype=np.float64))
-        self.messages += n
+        self.steps.append(step_arr)
+        self.times.append(time_arr)
+        self.messages += len(rows)
+
+    def _lengths(self, rows: list[tuple[Any, ...]]) -> list[np.ndarray]:
+        n = len(rows)
+        return [
+            np.fromiter(map(len, column), np.int64, count=n) for column in zip(*rows, strict=True)
+        ]
 
     def _walk(self, buf: bytes, pos: int, end: int) -> tuple[int, float, list[int], list[int]]:
         """Walk one message ``buf[pos:end]`` in Python (tags and lengths of 1-2 bytes inlined):

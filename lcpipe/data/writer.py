@@ -25,6 +25,7 @@ Nothing depends on the wall clock: the same inputs give byte-identical files.
 
 from __future__ import annotations
 
+import collections
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -110,7 +111,10 @@ class ShardWriter:
             self.rows[SCENE_TOPIC] = 0
         self._groups: tuple[tuple[str, ...], ...] = CHUNK_GROUPS if foxglove else CHUNK_GROUPS[:2]
         self._group_of = {t: g for g, topics in enumerate(self._groups) for t in topics}
-        self._pending: list[list[tuple[int, int, bytes]]] = [[] for _ in self._groups]
+        # per chunk group: (channel id, log time, data, topic, rows, episodes started, finished)
+        self._pending: list[collections.deque[tuple[int, int, bytes, str, int, int, int]]] = [
+            collections.deque() for _ in self._groups
+        ]
         self._pending_bytes = [0 for _ in self._groups]
         self._writer: Writer | None = None
         self._stream: Any = None
@@ -181,8 +185,10 @@ class ShardWriter:
             os.replace(temp_path(self.path), incomplete_path(self.path))
 
     def summary(self, complete: bool) -> dict[str, str]:
-        """The ``lcpipe.shard_summary`` record for the steps written so far."""
-        out = {"complete": "true" if complete else "false", "steps": str(self.steps)}
+        """The ``lcpipe.shard_summary`` record of what has been handed to the MCAP writer
+        (``steps``: steps whose message is written on every step topic)."""
+        steps = min(self.messages[m.topic] for m in MESSAGES)
+        out = {"complete": "true" if complete else "false", "steps": str(steps)}
         out["episodes"] = str(self.episodes)
         out["episodes_finished"] = str(self.episodes_finished)
         for topic, n in self.messages.items():
@@ -226,16 +232,15 @@ class ShardWriter:
         if self._scene is not None:
             scene = self._scene.encode(log_time, encoded[0][2])
             encoded.append((SCENE_TOPIC, encoded[0][1], {}, scene))
-        for topic, n, _, data in encoded:
+        for topic, n, cols, data in encoded:
+            started = finished = 0
+            if topic == "/agents" and n:
+                started = int(np.count_nonzero(cols["step_index"] == 0))
+                finished = int(np.count_nonzero(cols["final"]))
             g = self._group_of[topic]
-            self._pending[g].append((self._channels[topic], log_time, data))
+            entry = (self._channels[topic], log_time, data, topic, n, started, finished)
+            self._pending[g].append(entry)
             self._pending_bytes[g] += len(data) + 31  # message record header
-            self.messages[topic] += 1
-            self.rows[topic] += n
-        agent_cols = encoded[1][2]
-        if encoded[1][1]:
-            self.episodes += int(np.count_nonzero(agent_cols["step_index"] == 0))
-            self.episodes_finished += int(np.count_nonzero(agent_cols["final"]))
         self._last_log_time = log_time
         self.steps += 1
         if max(self._pending_bytes) >= self.chunk_size:
@@ -244,9 +249,13 @@ class ShardWriter:
     def _write_pending(self, writer: Writer) -> None:
         """Write the buffered steps: each chunk group as its own chunk(s), in group order."""
         for g, pending in enumerate(self._pending):
-            for channel_id, log_time, data in pending:
+            while pending:  # popped one by one: an interrupt never writes a message twice
+                channel_id, log_time, data, topic, n, started, finished = pending.popleft()
                 writer.add_message(channel_id, log_time, data, log_time)
-            pending.clear()
+                self.messages[topic] += 1
+                self.rows[topic] += n
+                self.episodes += started
+                self.episodes_finished += finished
             self._pending_bytes[g] = 0
             _end_chunk(writer)
 

@@ -149,10 +149,10 @@ class LaneChangeConfig:
         12.0, "a manoeuvre still running after this long is truncated [s]", lo=0.1
     )
     done_lateral_error_m: float = param(
-        0.15, "completed when |lateral error| is below this [m]", lo=0.0
+        0.1, "completed when |lateral error| is below this [m]", lo=0.0
     )
-    done_heading_rad: float = param(0.02, "... and |heading to lane| below this [rad]", lo=0.0)
-    done_yaw_rate_radps: float = param(0.02, "... and |yaw rate - road rate| below [rad/s]", lo=0.0)
+    done_heading_rad: float = param(0.01, "... and |heading to lane| below this [rad]", lo=0.0)
+    done_yaw_rate_radps: float = param(0.01, "... and |yaw rate - road rate| below [rad/s]", lo=0.0)
     yaw_accel_max_radps2: float = param(
         0.5, "action bound: |yaw acceleration| of a lateral controller [rad/s^2]", lo=0.001
     )
@@ -182,13 +182,13 @@ class ControllerConfig:
     )
     heading_gain_per_s: float = param(1.2, "yaw rate per radian of heading error [1/s]", lo=0.0)
     yaw_rate_gain_per_s: float = param(
-        3.0, "yaw acceleration per rad/s of yaw-rate error [1/s]", lo=0
+        5.0, "yaw acceleration per rad/s of yaw-rate error [1/s]", lo=0
     )
     lateral_accel_max_mps2: float = param(
         2.0, "cap on the commanded lateral acceleration v·(yaw rate) [m/s^2]", lo=0.01
     )
     quintic_duration_s: float = param(
-        5.0, "duration of the quintic-polynomial lane-change reference [s]", lo=0.5
+        4.0, "duration of the quintic-polynomial lane-change reference [s]", lo=0.5
     )
 
 

@@ -36,3 +36,30 @@ class MetricsConfig:
     )
     bootstrap_seed: int = param(0, "seed of the bootstrap resampling", lo=0)
     ci_level: float = param(0.95, "coverage of the percentile bootstrap interval", lo=0.5, hi=0.999)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalScenario:
+    """One held-out scenario: the base scenario with dotted overrides."""
+
+    name: str = param("paper", "scenario name used in tables and plots")
+    overrides: tuple[str, ...] = param((), "dotted KEY=VALUE overrides of the base scenario")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """What ``lcpipe evaluate`` runs: held-out scenarios, how many lane changes, which seeds."""
+
+    base_scenario: str = param(
+        "../paper.toml", "scenario TOML the scenarios modify (relative to this file)"
+    )
+    scenarios: tuple[EvalScenario, ...] = param(
+        (EvalScenario(),), "held-out scenarios; every policy runs each on the same seeds"
+    )
+    lane_changes: int = param(200, "lane changes per policy and scenario", lo=1)
+    seed: int = param(
+        1_000_003, "base seed of the held-out runs (keep it apart from training seeds)", lo=0
+    )
+    shards: int = param(2, "shards per policy and scenario (run in parallel)", lo=1)
+    worlds: int = param(16, "worlds per shard", lo=1)
+    metrics: MetricsConfig = MetricsConfig()

@@ -41,14 +41,21 @@ def cascade_yaw_accel(
     lateral_speed_ref_mps: np.ndarray,
     cfg: ControllerConfig,
     yaw_accel_max_radps2: float,
+    lateral_accel_ff_mps2: np.ndarray | float = 0.0,
 ) -> np.ndarray:
-    """Stages 2–4 of the cascade (module docstring): lateral velocity reference → yaw accel."""
+    """Stages 2–4 of the cascade (module docstring): lateral velocity reference → yaw accel.
+
+    A reference trajectory also feeds its lateral acceleration forward: θ̇_ref ≈ ÿ_ref/v is added
+    to the yaw-rate reference. (Its jerk is not fed forward: the quintic's jerk steps at both
+    ends, and the yaw-rate loop follows well without it.)"""
     v = np.maximum(fields["speed_mps"], 1.0)
     v_lat = np.clip(lateral_speed_ref_mps, -cfg.lateral_speed_max_mps, cfg.lateral_speed_max_mps)
     heading_ref = np.arcsin(np.clip(v_lat / v, -0.5, 0.5))
     rate_cap = cfg.lateral_accel_max_mps2 / v
     correction = np.clip(
-        cfg.heading_gain_per_s * (heading_ref - fields["heading_rad"]), -rate_cap, rate_cap
+        lateral_accel_ff_mps2 / v + cfg.heading_gain_per_s * (heading_ref - fields["heading_rad"]),
+        -rate_cap,
+        rate_cap,
     )
     yaw_rate_ref = fields["curvature_1pm"] * v + correction
     accel = cfg.yaw_rate_gain_per_s * (yaw_rate_ref - fields["yaw_rate_radps"])
@@ -71,16 +78,19 @@ class PDController:
 
 def quintic_deviation(
     initial_deviation_m: np.ndarray, elapsed_s: np.ndarray, duration_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """Reference lateral deviation e_ref(t) and its rate for the quintic lane change.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference lateral deviation e_ref(t) and its first two time derivatives.
 
     e_ref = e0·(1 − p(τ)), p(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = clip(t/T, 0, 1): zero lateral velocity
-    and acceleration at both ends (minimum jerk).
+    and acceleration at both ends (minimum jerk); the derivatives are zero after T.
     """
     tau = np.clip(elapsed_s / duration_s, 0.0, 1.0)
+    running = (elapsed_s < duration_s).astype(np.float64)
     p = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
-    dp_dtau = 30.0 * tau**2 * (1.0 - tau) ** 2
-    return initial_deviation_m * (1.0 - p), -initial_deviation_m * dp_dtau / duration_s
+    dp = 30.0 * tau**2 * (1.0 - tau) ** 2
+    ddp = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+    scale = -initial_deviation_m * running
+    return initial_deviation_m * (1.0 - p), scale * dp / duration_s, scale * ddp / duration_s**2
 
 
 class QuinticController:
@@ -93,14 +103,12 @@ class QuinticController:
         self.yaw_accel_max_radps2 = yaw_accel_max_radps2
 
     def act(self, fields: Mapping[str, np.ndarray]) -> np.ndarray:
-        e_ref, e_ref_rate = quintic_deviation(
+        e_ref, e_rate, e_accel = quintic_deviation(
             fields["initial_lateral_deviation_m"], fields["elapsed_s"], self.cfg.quintic_duration_s
         )
-        # d = target − e, so the lateral velocity that follows the reference is −ė_ref.
-        v_lat_ref = -e_ref_rate + self.cfg.lateral_gain_per_s * (
-            fields["lateral_deviation_m"] - e_ref
-        )
-        return cascade_yaw_accel(fields, v_lat_ref, self.cfg, self.yaw_accel_max_radps2)
+        # d = target − e: the reference's lateral velocity and acceleration are −ė and −ë.
+        v_lat_ref = -e_rate + self.cfg.lateral_gain_per_s * (fields["lateral_deviation_m"] - e_ref)
+        return cascade_yaw_accel(fields, v_lat_ref, self.cfg, self.yaw_accel_max_radps2, -e_accel)
 
 
 class ExplorationPolicy:

@@ -254,8 +254,9 @@ def simulate_dataset(
         for tmp in (out / "shards").glob("*.tmp"):
             tmp.unlink()
         kept = ", ".join(t.path.name for t in done) or "none"
+        why = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise DatasetError(
-            f"{out}: simulation interrupted ({type(exc).__name__}: {exc}); kept {len(done)} "
+            f"{out}: simulation interrupted ({type(exc).__name__}: {why}); kept {len(done)} "
             f"complete shard(s) in the manifest ({kept}); {len(incomplete)} unfinished shard(s) "
             f"left as *.incomplete.mcap (valid MCAP files, readable and recoverable)"
         ) from exc

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
 import logging
 import mmap
 import operator
@@ -133,13 +134,12 @@ def _varint(buf: bytes, pos: int) -> tuple[int, int]:
             raise _MalformedError("varint longer than 10 bytes")
 
 
+_VARINT_LIMITS = np.array([1 << (7 * k) for k in range(1, 10)], dtype=np.uint64)
+
+
 def _varint_len(values: np.ndarray) -> np.ndarray:
     """Encoded size in bytes of each non-negative value as a varint."""
-    v = values.astype(np.uint64)
-    size = np.ones(v.shape, np.int64)
-    for k in range(1, 10):
-        size += v >= np.uint64(1 << (7 * k))
-    return size
+    return 1 + np.searchsorted(_VARINT_LIMITS, values.astype(np.uint64), side="right")
 
 
 @functools.cache
@@ -182,7 +182,7 @@ class _TopicColumns:
         self.by_tag = {(f.number << 3) | 2: i for i, f in enumerate(self.cols)}
         self.raw = _raw_class(spec)
         self.get_payloads = operator.attrgetter(*spec.column_names)
-        self.tag_lens = [len(varint_bytes((f.number << 3) | 2)) for f in self.cols]
+        self.tag_lens = np.array([[len(varint_bytes((f.number << 3) | 2))] for f in self.cols])
         self.pieces: list[list[Any]] = [[] for _ in self.cols]
         self.lengths: list[list[np.ndarray]] = [[] for _ in self.cols]
         self.steps: list[np.ndarray] = []
@@ -220,9 +220,8 @@ class _TopicColumns:
         step_arr = np.asarray(steps, dtype=np.uint64)
         time_arr = np.asarray(times, dtype=np.float64)
         lengths = self._lengths(rows)
-        size = np.zeros(len(rows), np.int64)
-        for tag_len, n in zip(self.tag_lens, lengths, strict=True):
-            size += np.where(n > 0, tag_len + _varint_len(n) + n, 0)
+        fields = np.where(lengths > 0, self.tag_lens + _varint_len(lengths) + lengths, 0)
+        size = fields.sum(axis=0)
         size += np.where(step_arr != 0, 1 + _varint_len(step_arr), 0)
         size += np.where(time_arr.view(np.uint64) != 0, 9, 0)
         redo = set(failed) | set(np.flatnonzero(size != np.subtract(ends, starts)).tolist())
@@ -241,11 +240,11 @@ class _TopicColumns:
         self.times.append(time_arr)
         self.messages += len(rows)
 
-    def _lengths(self, rows: list[tuple[Any, ...]]) -> list[np.ndarray]:
-        n = len(rows)
-        return [
-            np.fromiter(map(len, column), np.int64, count=n) for column in zip(*rows, strict=True)
-        ]
+    def _lengths(self, rows: list[tuple[Any, ...]]) -> np.ndarray:
+        """Payload byte lengths, (fields, messages)."""
+        flat = itertools.chain.from_iterable(map(len, c) for c in zip(*rows, strict=True))
+        n = len(rows) * len(self.cols)
+        return np.fromiter(flat, np.int64, count=n).reshape(len(self.cols), len(rows))
 
     def _walk(self, buf: bytes, pos: int, end: int) -> tuple[int, float, list[int], list[int]]:
         """Walk one message ``buf[pos:end]`` in Python (tags and lengths of 1-2 bytes inlined):

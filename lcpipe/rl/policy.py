@@ -5,20 +5,26 @@
 * :class:`LearnedPolicy` is the trained controller for the simulator and evaluation: raw
   per-agent field arrays in (``lcpipe.observation.AGENT_STATE_FIELDS``), greedy yaw accelerations
   out, the observation built with the checkpoint's spec.
+* :func:`checkpoint_policy_factory` makes a picklable ``(scenario, rng) -> policy`` factory of a
+  checkpoint for the simulator's shard runner (``lcpipe.sim.runner.PolicyFactory``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import functools
+from collections.abc import Callable, Mapping
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from lcpipe.config import ScenarioConfig
 from lcpipe.observation import build_observation, spec_fields
 from lcpipe.rl.checkpoint import load_checkpoint
 from lcpipe.rl.config import ExplorationConfig
 from lcpipe.rl.qnet import QNetwork
+from lcpipe.sim.controllers import Policy as SimPolicy
+from lcpipe.sim.controllers import make_policy
 
 
 def linear_schedule(start: float, end: float, duration: int, step: int) -> float:
@@ -84,3 +90,30 @@ class LearnedPolicy:
         obs = build_observation(fields, self.spec)
         with torch.inference_mode():
             return self.model.greedy(torch.from_numpy(obs)).double().numpy()
+
+
+def checkpoint_policy(
+    path: Path, cfg: ScenarioConfig, rng: np.random.Generator, *, noise: bool = False
+) -> SimPolicy:
+    """The checkpoint's greedy policy for a shard; with ``noise``, wrapped in the scenario's
+    behaviour noise (``cfg.behaviour``) for data collection. Sets one torch thread per process
+    (shards run in worker processes; more threads would oversubscribe the cores)."""
+    torch.set_num_threads(1)
+    policy = LearnedPolicy.from_checkpoint(path)
+    if not noise:
+        return policy
+    return make_policy(
+        cfg.behaviour,
+        cfg.controller,
+        cfg.lane_change.yaw_accel_max_radps2,
+        rng,
+        cfg.run.dt_s,
+        learned=policy,
+    )
+
+
+def checkpoint_policy_factory(
+    path: Path | str, *, noise: bool = False
+) -> Callable[[ScenarioConfig, np.random.Generator], SimPolicy]:
+    """A picklable policy factory (``functools.partial``) loading ``path`` in each shard."""
+    return functools.partial(checkpoint_policy, Path(path), noise=noise)

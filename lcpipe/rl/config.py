@@ -83,7 +83,9 @@ class OfflineConfig:
     behaviour_constraint: float = param(
         0.0,
         "weight lambda of the behaviour-cloning term lambda * mean(((B(s) - a_logged) / a_max)^2) "
-        "added to the TD loss (TD3+BC style, Fujimoto & Gu 2021); 0 disables (paper) [-]",
+        "added to the TD loss (TD3+BC style, Fujimoto & Gu 2021); applied to every batch, so "
+        "meant for offline training (online it would pull B toward the agent's own noisy "
+        "actions); 0 disables (paper) [-]",
         lo=0.0,
     )
 

@@ -23,9 +23,11 @@ def test_paper_config_holds_the_papers_hyperparameters() -> None:
     assert cfg == TrainConfig()  # the defaults are the paper's
 
 
-def test_extended_config_loads() -> None:
+def test_extended_configs_load() -> None:
     cfg = load(TrainConfig, CONFIGS / "extended.toml")
     assert cfg.observation == "extended" and cfg.name == "extended"
+    offline = load(TrainConfig, CONFIGS / "extended_offline.toml")
+    assert offline.offline.behaviour_constraint > 0 and offline.observation == "extended"
 
 
 def test_unknown_keys_and_bad_values_are_refused() -> None:

@@ -28,7 +28,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -90,6 +90,31 @@ class ShardEntry:
     messages: dict[str, int]  # per topic
     rows: dict[str, int]  # per topic
     stats: dict[str, Any] = dataclasses.field(default_factory=dict)  # the caller's extra counts
+    # Optional fields (omitted from the JSON when they hold their default):
+    #: sha256 of the shard's own config (set in merged datasets; None = the manifest's).
+    config_hash: str | None = None
+    #: shard index the train/eval split uses (the index in the shard's own metadata, kept when
+    #: a merge renumbers ``shard_index``); None = ``shard_index``.
+    split_index: int | None = None
+    #: where a merged shard came from: dataset_id, name, version, shard_index, file, policy.
+    source: dict[str, Any] | None = None
+    #: rewritten from the intact chunks of a truncated/corrupt/unfinished file (``recover``).
+    recovered: bool = False
+    #: episode ids with rows lost in the recovery (no final row, or a gap in step_index).
+    partial_episodes: list[int] = dataclasses.field(default_factory=list)
+
+    @property
+    def split_key(self) -> int:
+        """The shard index of the train/eval split rule (``split_index`` or ``shard_index``)."""
+        return self.shard_index if self.split_index is None else self.split_index
+
+    def to_dict(self) -> dict[str, Any]:
+        """The entry as written in ``manifest.json`` (optional fields only when set)."""
+        data = dataclasses.asdict(self)
+        for key, (_, default) in _SHARD_OPTIONAL.items():
+            if key != "stats" and data[key] == default:
+                del data[key]
+        return data
 
 
 @dataclasses.dataclass(frozen=True)
@@ -109,10 +134,28 @@ class Manifest:
     seeds: list[int]
     shards: list[ShardEntry]
     dataset_id: str
+    # Optional fields (omitted from the JSON when they hold their default):
+    #: every shard config by config_hash, when the shards do not all share ``config`` (merge).
+    configs: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    #: what this dataset was derived from (merge sources, or the dataset a split rewrote).
+    derived_from: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
     def is_eval(self, shard_index: int, episode_ids: np.ndarray | int) -> np.ndarray:
-        """Eval-split mask of a shard's episodes (see :func:`is_eval_episode`)."""
+        """Eval-split mask of a shard's episodes (see :func:`is_eval_episode`); pass the
+        entry's :attr:`ShardEntry.split_key` (or use :meth:`is_eval_entry`)."""
         return is_eval_episode(shard_index, episode_ids, self.eval_fraction)
+
+    def is_eval_entry(self, entry: ShardEntry, episode_ids: np.ndarray | int) -> np.ndarray:
+        """Eval-split mask of the episodes of shard ``entry`` (by its split key)."""
+        return is_eval_episode(entry.split_key, episode_ids, self.eval_fraction)
+
+    def shard_config_hash(self, entry: ShardEntry) -> str:
+        """The config hash a shard must carry."""
+        return entry.config_hash or self.config_hash
+
+    def shard_config(self, entry: ShardEntry) -> dict[str, Any]:
+        """The resolved config of one shard."""
+        return self.configs.get(self.shard_config_hash(entry), self.config)
 
     def totals(self) -> dict[str, Any]:
         """Steps, episodes, and rows per topic summed over the shards."""
@@ -130,13 +173,25 @@ class Manifest:
 
     def to_json(self) -> str:
         data = dataclasses.asdict(self)
+        data["shards"] = [s.to_dict() for s in self.shards]
+        for key in ("configs", "derived_from"):
+            if not data[key]:
+                del data[key]
         data["totals"] = self.totals()
         return json.dumps(data, indent=2, sort_keys=False) + "\n"
 
 
-def dataset_id(shards: list[ShardEntry]) -> str:
-    """Content hash of a dataset: sha256 over its shards' sha256s, sorted."""
-    return hashlib.sha256("\n".join(sorted(s.sha256 for s in shards)).encode()).hexdigest()
+DEFAULT_EVAL_FRACTION = 0.1
+
+
+def dataset_id(shards: list[ShardEntry], eval_fraction: float = DEFAULT_EVAL_FRACTION) -> str:
+    """Content hash of a dataset: sha256 over its shards' sha256s, sorted, one per line, then a
+    line ``eval_fraction=<f>`` when the split fraction is not the default 0.1 (the split is part
+    of what a reader gets; the shard index the split uses is in each shard's own metadata)."""
+    lines = sorted(s.sha256 for s in shards)
+    if float(eval_fraction) != DEFAULT_EVAL_FRACTION:
+        lines.append(f"eval_fraction={float(eval_fraction)!r}")
+    return hashlib.sha256("\n".join(lines).encode()).hexdigest()
 
 
 def _manifest_path(path: Path) -> Path:
@@ -170,6 +225,29 @@ _SHARD_REQUIRED: dict[str, type] = {
 }
 
 
+_SHARD_OPTIONAL: dict[str, tuple[type | tuple[type, ...], Any]] = {
+    "stats": (dict, {}),
+    "config_hash": (str, None),
+    "split_index": (int, None),
+    "source": (dict, None),
+    "recovered": (bool, False),
+    "partial_episodes": (list, []),
+}
+
+
+def _check_shard_file(name: str, file: Path, i: int) -> None:
+    """A shard's file must be a plain relative path inside the dataset folder (a manifest from
+    elsewhere must not make a pull write outside its destination)."""
+    parts = Path(name).parts
+    if not parts or Path(name).is_absolute() or ".." in parts or "\\" in name:
+        raise DataFormatError(f"{file}: shards[{i}].file {name!r} is not a path inside the dataset")
+
+
+def parse_manifest(data: Any, file: Path) -> Manifest:
+    """Validate a manifest already parsed from JSON (``file`` names it in errors)."""
+    return _parse_manifest(data, file)
+
+
 def _parse_manifest(data: Any, file: Path) -> Manifest:
     if not isinstance(data, dict):
         raise DataFormatError(f"{file}: not a dataset manifest (expected a JSON object)")
@@ -189,14 +267,23 @@ def _parse_manifest(data: Any, file: Path) -> Manifest:
             if not isinstance(raw, dict) or not isinstance(raw.get(key), tp):
                 bad = raw.get(key) if isinstance(raw, dict) else raw
                 raise DataFormatError(f"{file}: shards[{i}].{key} is missing or invalid: {bad!r}")
-        stats = raw.get("stats", {})
-        if not isinstance(stats, dict):
-            raise DataFormatError(f"{file}: shards[{i}].stats is invalid: {stats!r}")
-        shards.append(ShardEntry(**{k: raw[k] for k in _SHARD_REQUIRED}, stats=stats))
+        optional: dict[str, Any] = {}
+        for key, (tp, default) in _SHARD_OPTIONAL.items():
+            value = raw.get(key, default)
+            if value is not default and not isinstance(value, tp):
+                raise DataFormatError(f"{file}: shards[{i}].{key} is invalid: {value!r}")
+            optional[key] = value
+        _check_shard_file(raw["file"], file, i)
+        shards.append(ShardEntry(**{k: raw[k] for k in _SHARD_REQUIRED}, **optional))
     kwargs = {k: data[k] for k in _REQUIRED}
     kwargs["eval_fraction"] = float(kwargs["eval_fraction"])
+    for key in ("configs", "derived_from"):
+        value = data.get(key, {} if key == "configs" else [])
+        if not isinstance(value, dict if key == "configs" else list):
+            raise DataFormatError(f"{file}: field {key!r} is invalid: {value!r}")
+        kwargs[key] = value
     manifest = Manifest(format_version=version, **kwargs | {"shards": shards})
-    if manifest.dataset_id != dataset_id(shards):
+    if manifest.dataset_id != dataset_id(shards, manifest.eval_fraction):
         raise DataFormatError(
             f"{file}: dataset_id {manifest.dataset_id} does not match its shards' hashes "
             "(the manifest was edited by hand?)"
@@ -278,36 +365,52 @@ def create_dataset(
         raise DatasetError(f"{folder}: config_json must be a JSON object")
     if not 0.0 <= eval_fraction <= 1.0:
         raise DatasetError(f"{folder}: eval_fraction={eval_fraction} must be within [0, 1]")
-    if folder.exists() and any(folder.iterdir()):
-        if not overwrite:
-            raise DatasetError(
-                f"{folder}: already exists and is not empty; choose another name or overwrite "
-                "it explicitly"
-            )
-        if not (folder / MANIFEST_NAME).exists():
-            raise DatasetError(
-                f"{folder}: is not empty and not a dataset (no {MANIFEST_NAME}); refusing to "
-                "delete it"
-            )
-        shutil.rmtree(folder)
-    (folder / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
-    created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
-    manifest = Manifest(
-        format_version=FORMAT_VERSION,
-        name=name,
-        version=str(version),
-        created=created,
-        lcpipe_version=lcpipe.__version__,
-        config=config,
-        config_hash=hashlib.sha256(config_json.encode()).hexdigest(),
-        behaviour_policy=behaviour_policy,
-        eval_fraction=float(eval_fraction),
-        split_rule=SPLIT_RULE,
-        seeds=[],
-        shards=[],
-        dataset_id=dataset_id([]),
-    )
+    if folder.exists() and not folder.is_dir():
+        raise DatasetError(f"{folder}: exists and is not a folder")
+    folder.mkdir(parents=True, exist_ok=True)
+    # The emptiness check and the first manifest happen under the lock, so two runs creating
+    # the same dataset at once cannot both create it: the second one sees the first's manifest.
     with _locked(folder):
+        present = [p for p in folder.iterdir() if p.name != LOCK_NAME]
+        if present:
+            if not overwrite:
+                raise DatasetError(
+                    f"{folder}: already exists and is not empty; choose another name or "
+                    "overwrite it explicitly"
+                )
+            if not (folder / MANIFEST_NAME).exists():
+                raise DatasetError(
+                    f"{folder}: is not empty and not a dataset (no {MANIFEST_NAME}); refusing to "
+                    "delete it"
+                )
+            writing = sorted((folder / SHARDS_DIR).glob("*.tmp"))
+            if writing:
+                raise DatasetError(
+                    f"{writing[0]}: a shard is being written into {folder} (another simulate "
+                    "running?); not overwriting it (delete the *.tmp files if nothing is running)"
+                )
+            for p in present:
+                if p.is_dir() and not p.is_symlink():
+                    shutil.rmtree(p)
+                else:
+                    p.unlink()
+        (folder / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+        created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        manifest = Manifest(
+            format_version=FORMAT_VERSION,
+            name=name,
+            version=str(version),
+            created=created,
+            lcpipe_version=lcpipe.__version__,
+            config=config,
+            config_hash=hashlib.sha256(config_json.encode()).hexdigest(),
+            behaviour_policy=behaviour_policy,
+            eval_fraction=float(eval_fraction),
+            split_rule=SPLIT_RULE,
+            seeds=[],
+            shards=[],
+            dataset_id=dataset_id([], eval_fraction),
+        )
         _write_manifest(folder, manifest)
     return manifest
 
@@ -353,7 +456,7 @@ def add_shard(
     if not info.complete or info.summary is None:
         raise DatasetError(f"{src}: shard is incomplete ({info.warning}); not adding it")
     shard_hash = info.metadata.get("config_hash")
-    if shard_hash != manifest.config_hash:
+    if shard_hash != manifest.config_hash and shard_hash not in manifest.configs:
         raise DatasetError(
             f"{src}: config_hash {shard_hash!r} differs from the dataset's "
             f"{manifest.config_hash!r}: the shard was made with another config"
@@ -382,6 +485,8 @@ def add_shard(
         messages={t: int(n) for t, n in merged["messages"].items()},
         rows={t: int(n) for t, n in merged["rows"].items()},
         stats=stats,
+        config_hash=None if shard_hash == manifest.config_hash else shard_hash,
+        split_index=_own_index(info.metadata, int(shard_index)),
     )
     with _locked(folder):
         current = load_manifest(folder)  # re-read under the lock: others may have added shards
@@ -393,14 +498,49 @@ def add_shard(
                 f"not adding {entry.file}"
             )
         shards = sorted([*others, entry], key=lambda s: (s.shard_index, s.file))
-        updated = dataclasses.replace(
-            current,
-            shards=shards,
-            seeds=sorted({s.seed for s in shards}),
-            dataset_id=dataset_id(shards),
-        )
-        _write_manifest(folder, updated)
+        _write_manifest(folder, with_shards(current, shards))
     return entry
+
+
+def _own_index(metadata: Mapping[str, str], shard_index: int) -> int | None:
+    """The split index to record: the shard's own ``shard_index`` if it differs from the one
+    it gets in the manifest (so the split stays the one its episodes were made with)."""
+    try:
+        own = int(metadata.get("shard_index", shard_index))
+    except ValueError:
+        return None
+    return None if own == shard_index else own
+
+
+def with_shards(manifest: Manifest, shards: list[ShardEntry], **changes: Any) -> Manifest:
+    """``manifest`` holding ``shards`` (sorted by index): seeds and dataset_id recomputed."""
+    shards = sorted(shards, key=lambda s: (s.shard_index, s.file))
+    updated = dataclasses.replace(manifest, shards=shards, **changes)
+    return dataclasses.replace(
+        updated,
+        seeds=sorted({s.seed for s in shards}),
+        dataset_id=dataset_id(shards, updated.eval_fraction),
+    )
+
+
+def update_manifest(
+    path: str | os.PathLike[str], change: Callable[[Manifest], Manifest]
+) -> Manifest:
+    """Re-read the manifest under the dataset's lock, apply ``change`` and write the result
+    atomically (the way every writer of a manifest takes turns)."""
+    folder = Path(path)
+    load_manifest(folder)  # a clear error before taking a lock in a folder that is no dataset
+    with _locked(folder):
+        updated = change(load_manifest(folder))
+        _write_manifest(folder, updated)
+    return updated
+
+
+def write_manifest(path: str | os.PathLike[str], manifest: Manifest) -> None:
+    """Write ``manifest`` as the manifest of the folder ``path`` (atomically, under its lock)."""
+    folder = Path(path)
+    with _locked(folder):
+        _write_manifest(folder, manifest)
 
 
 # -----------------------------------------------------------------------------------------------
@@ -412,9 +552,11 @@ def verify_dataset(path: str | os.PathLike[str]) -> list[str]:
     """Check every shard against the manifest; returns the problems found (empty if none).
 
     Per shard: the file exists, its size and sha256 match, it has its summary and footer, every
-    chunk passes its CRC, it is of this format version with the dataset's config hash, and its
-    message and row counts match both its own summary and the manifest. Also reports ``.mcap``
-    files in ``shards/`` that the manifest does not list.
+    chunk passes its CRC, it is of this format version with its config hash, its own
+    ``shard_index`` is the one its split uses, and its message and row counts match both its own
+    summary and the manifest. A shard recorded as ``recovered`` must carry the recovery's
+    summary (``complete=false``, ``recovered=true``, the same partial episodes). Also reports
+    ``.mcap`` files in ``shards/`` that the manifest does not list.
     """
     folder = Path(path)
     try:
@@ -426,56 +568,85 @@ def verify_dataset(path: str | os.PathLike[str]) -> list[str]:
     for s in manifest.shards:
         file = folder / s.file
         listed.add(file.name)
-        if not file.is_file():
-            problems.append(f"{file}: missing")
-            continue
-        size = file.stat().st_size
-        if size != s.size_bytes:
-            problems.append(f"{file}: size {size} bytes, manifest says {s.size_bytes}")
-        digest = sha256_file(file)
-        if digest != s.sha256:
-            problems.append(f"{file}: sha256 {digest} does not match the manifest's {s.sha256}")
-        try:
-            data = read_shard(file, topics=tuple(TOPICS))
-        except LcpipeError as exc:
-            problems.append(str(exc))
-            continue
-        if data.warning:
-            problems.append(data.warning)
-        if data.summary is None:
-            problems.append(f"{file}: no lcpipe.shard_summary record")
-        elif not data.complete:
-            problems.append(f"{file}: not complete (summary complete={data.summary['complete']})")
-        if data.metadata.get("config_hash") != manifest.config_hash:
-            problems.append(
-                f"{file}: config_hash {data.metadata.get('config_hash')!r} differs from the "
-                f"dataset's {manifest.config_hash!r}"
-            )
-        for topic in TOPICS:
-            n_read = data.messages_read[topic]
-            rows_read = len(data.columns[topic]["step"])
-            if s.messages.get(topic) != n_read:
-                problems.append(
-                    f"{file}: {n_read} {topic} messages, manifest says {s.messages.get(topic)}"
-                )
-            if s.rows.get(topic) != rows_read:
-                expected = s.rows.get(topic)
-                problems.append(f"{file}: {rows_read} {topic} rows, manifest says {expected}")
-            if data.summary is not None:
-                key = f"messages_{topic_key(topic)}"
-                if data.summary.get(key) != str(n_read):
-                    problems.append(
-                        f"{file}: {n_read} {topic} messages, its summary says "
-                        f"{data.summary.get(key)}"
-                    )
-        steps = data.messages_read["/traffic"]
-        if s.steps != steps:
-            problems.append(f"{file}: {steps} steps, manifest says {s.steps}")
+        problems += verify_shard(file, s, manifest)
     shards_dir = folder / SHARDS_DIR
     if shards_dir.is_dir():
         for extra in sorted(p.name for p in shards_dir.glob("*.mcap") if p.name not in listed):
-            problems.append(f"{shards_dir / extra}: not listed in the manifest")
+            if extra.endswith(".incomplete.mcap"):
+                problems.append(
+                    f"{shards_dir / extra}: unfinished shard of an interrupted run, not listed in "
+                    "the manifest (`lcpipe dataset recover` adds what it holds)"
+                )
+            else:
+                problems.append(f"{shards_dir / extra}: not listed in the manifest")
     return problems
+
+
+def verify_shard(file: Path, s: ShardEntry, manifest: Manifest) -> list[str]:
+    """The problems of one shard file against its manifest entry (see :func:`verify_dataset`)."""
+    if not file.is_file():
+        return [f"{file}: missing"]
+    problems: list[str] = []
+    size = file.stat().st_size
+    if size != s.size_bytes:
+        problems.append(f"{file}: size {size} bytes, manifest says {s.size_bytes}")
+    digest = sha256_file(file)
+    if digest != s.sha256:
+        problems.append(f"{file}: sha256 {digest} does not match the manifest's {s.sha256}")
+    try:
+        data = read_shard(file, topics=tuple(TOPICS))
+    except LcpipeError as exc:
+        return [*problems, str(exc)]
+    summary = data.summary
+    recovered = summary is not None and summary.get("recovered") == "true"
+    if data.recovered and data.warning:
+        problems.append(data.warning)
+    if summary is None:
+        problems.append(f"{file}: no lcpipe.shard_summary record")
+    elif s.recovered:
+        if not recovered or data.recovered:
+            problems.append(f"{file}: manifest says recovered, the file holds no valid recovery")
+        elif _ids(summary.get("partial_episodes", "")) != list(s.partial_episodes):
+            problems.append(f"{file}: partial episodes differ from the manifest's")
+    elif not data.complete:
+        problems.append(f"{file}: not complete (summary complete={summary['complete']})")
+    expected_hash = manifest.shard_config_hash(s)
+    if data.metadata.get("config_hash") != expected_hash:
+        problems.append(
+            f"{file}: config_hash {data.metadata.get('config_hash')!r} differs from the "
+            f"manifest's {expected_hash!r}"
+        )
+    own = data.metadata.get("shard_index")
+    if own is not None and own != str(s.split_key):
+        problems.append(
+            f"{file}: its own shard_index is {own}, the manifest splits it as {s.split_key}"
+        )
+    for topic in TOPICS:
+        n_read = data.messages_read[topic]
+        rows_read = len(data.columns[topic]["step"])
+        if s.messages.get(topic) != n_read:
+            problems.append(
+                f"{file}: {n_read} {topic} messages, manifest says {s.messages.get(topic)}"
+            )
+        if s.rows.get(topic) != rows_read:
+            expected = s.rows.get(topic)
+            problems.append(f"{file}: {rows_read} {topic} rows, manifest says {expected}")
+        if summary is not None:
+            key = f"messages_{topic_key(topic)}"
+            if summary.get(key) != str(n_read):
+                problems.append(
+                    f"{file}: {n_read} {topic} messages, its summary says {summary.get(key)}"
+                )
+    # a recovered shard may lack some steps on some topics: its steps are those on every topic
+    steps = int(summary["steps"]) if recovered and summary else data.messages_read["/traffic"]
+    if s.steps != steps:
+        problems.append(f"{file}: {steps} steps, manifest says {s.steps}")
+    return problems
+
+
+def _ids(text: str) -> list[int]:
+    """Episode ids from their comma-separated form in a summary record."""
+    return [int(x) for x in text.split(",") if x]
 
 
 __all__ = [
@@ -490,6 +661,11 @@ __all__ = [
     "dataset_id",
     "is_eval_episode",
     "load_manifest",
+    "parse_manifest",
     "sha256_file",
+    "update_manifest",
     "verify_dataset",
+    "verify_shard",
+    "with_shards",
+    "write_manifest",
 ]

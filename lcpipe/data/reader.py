@@ -762,6 +762,14 @@ def _result(path: Path, reader: _Reader, *, indexed: bool, truncated_at: int | N
             + (f" ({'; '.join(extra)})" if extra else "")
         )
         log.warning(warning)
+    elif reader.summary is not None and reader.summary.get("recovered") == "true":
+        partial = [x for x in reader.summary.get("partial_episodes", "").split(",") if x]
+        warning = (
+            f"{path}: a recovered shard (rewritten from the intact chunks of "
+            f"{reader.summary.get('recovered_from', 'a damaged file')}); {len(partial)} partial "
+            "episode(s) lost rows"
+        )
+        log.info(warning)
     elif reader.summary is not None and not summary_ok:
         warning = f"{path}: the writer did not finish cleanly (shard_summary complete=false)"
         log.warning(warning)

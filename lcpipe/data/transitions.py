@@ -180,7 +180,7 @@ def load_transitions(
                 continue
             transitions, waiting = pair_transitions(rows, spec, weights)
             report.cut_episodes += len(np.unique(rows["episode_id"][waiting]))
-            is_eval = manifest.is_eval(entry.shard_index, transitions["episode_id"])
+            is_eval = manifest.is_eval_entry(entry, transitions["episode_id"])
             transitions["episode_id"] = (
                 (np.int64(d) << _DATASET_SHIFT)
                 | (np.int64(entry.shard_index) << _SHARD_SHIFT)

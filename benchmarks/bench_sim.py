@@ -10,8 +10,6 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.sim.controllers import PDController
@@ -24,7 +22,7 @@ def measure(worlds: int, steps: int, seed: int = 0) -> tuple[float, float]:
     )
     sim = Simulator(
         cfg,
-        np.random.default_rng(seed),
+        seed,
         PDController(cfg.controller, cfg.lane_change.yaw_accel_max_radps2),
     )
     for _ in range(600):

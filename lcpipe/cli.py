@@ -133,7 +133,7 @@ def simulate(
     steps_per_shard = round(cfg.run.duration_s / cfg.run.dt_s)
     total = lane_changes if lane_changes is not None else steps_per_shard * shards
     with _progress() as bar:
-        task = bar.add_task("simulating", total=total, lane_changes=0)
+        task = bar.add_task("simulating", total=total, lane_changes="lane changes 0")
         state: dict[int, tuple[int, int]] = {}
 
         def on_progress(shard: int, steps: int, lcs: int) -> None:
@@ -143,7 +143,7 @@ def simulate(
             bar.update(
                 task,
                 completed=done_lcs if lane_changes is not None else done_steps,
-                lane_changes=done_lcs,
+                lane_changes=f"lane changes {done_lcs}",
             )
 
         summary = simulate_dataset(
@@ -174,6 +174,113 @@ def simulate(
     out_console.print(table)
 
 
+@app.command()
+@user_errors
+def train(
+    config_path: Annotated[
+        Path, typer.Option("--config", "-c", help="training TOML (configs/train/*.toml)")
+    ] = Path("configs/train/extended.toml"),
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="run folder runs/<name>")] = None,
+    from_logs: Annotated[
+        list[str] | None,
+        typer.Option("--from-logs", help="dataset folder or glob (repeat for several); offline"),
+    ] = None,
+    scenario: Annotated[
+        Path, typer.Option(help="online: scenario TOML of the simulator in the loop")
+    ] = Path("configs/paper.toml"),
+    scenario_set: Annotated[
+        list[str] | None, typer.Option("--scenario-set", help="online: scenario override")
+    ] = None,
+    resume: Annotated[bool, typer.Option(help="continue the run from its last checkpoint")] = False,
+    overrides: SetOpt = None,
+) -> None:
+    """Train the quadratic-Q controller: offline from logged datasets, or online (simulator in the
+    loop, every step logged to runs/<name>/dataset/)."""
+    from lcpipe.rl.config import TrainConfig
+    from lcpipe.rl.run import train_offline, train_online
+
+    cfg = config.load(TrainConfig, config_path, overrides or [])
+    run_dir = out or Path("runs") / cfg.name
+    with _progress() as bar:
+        task = bar.add_task("training", total=cfg.steps, lane_changes="-")
+
+        def on_log(record: dict) -> None:
+            bar.update(task, completed=record["step"], lane_changes=f"loss {record['td_loss']:.4f}")
+
+        if from_logs:
+            report = train_offline(cfg, from_logs, run_dir, resume=resume, on_log=on_log)
+        else:
+            scn = load_scenario(scenario, [*cfg.online_overrides(), *(scenario_set or [])])
+            report = train_online(cfg, scn, run_dir, resume=resume, on_log=on_log)
+    table = Table(title=f"run {run_dir}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    for key, value in report.items():
+        table.add_row(key, f"{value:,.4g}" if isinstance(value, float) else str(value))
+    out_console.print(table)
+
+
+@app.command()
+@user_errors
+def evaluate(
+    targets: Annotated[
+        list[Path] | None, typer.Argument(help="run folders or checkpoint folders")
+    ] = None,
+    baselines: Annotated[
+        str, typer.Option(help="comma-separated: pd,quintic (or '')")
+    ] = "pd,quintic",
+    config_path: Annotated[
+        Path, typer.Option("--config", "-c", help="evaluation TOML (configs/eval/*.toml)")
+    ] = Path("configs/eval/paper.toml"),
+    logs: Annotated[
+        list[Path] | None, typer.Option("--logs", help="evaluate a logged dataset instead")
+    ] = None,
+    lane_changes: Annotated[
+        int | None, typer.Option("--episodes", help="lane changes per policy and scenario")
+    ] = None,
+    seed: Annotated[int | None, typer.Option(help="seed of the held-out scenarios")] = None,
+    all_checkpoints: Annotated[
+        bool, typer.Option(help="every checkpoint of each run (learning curve)")
+    ] = False,
+    workers: Annotated[int | None, typer.Option(min=1, help="worker processes")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="results folder")] = Path(
+        "results/latest"
+    ),
+    overrides: SetOpt = None,
+) -> None:
+    """Compare policies on held-out scenarios; metric tables (md/csv/parquet) and plots."""
+    from lcpipe.eval.config import EvalConfig
+    from lcpipe.eval.evaluate import evaluate_logs, evaluate_policies, resolve_policies
+    from lcpipe.eval.tables import rich_table
+
+    extra = list(overrides or [])
+    if lane_changes is not None:
+        extra.append(f"lane_changes={lane_changes}")
+    if seed is not None:
+        extra.append(f"seed={seed}")
+    cfg = config.load(EvalConfig, config_path, extra)
+    if logs:
+        result = evaluate_logs(logs, cfg, out)
+    else:
+        names = [b for b in baselines.split(",") if b.strip()]
+        policies = resolve_policies(targets or [], names, all_checkpoints=all_checkpoints)
+        if not policies:
+            raise typer.BadParameter("nothing to evaluate: give runs/checkpoints or --baselines")
+        with _progress() as bar:
+            total = len(policies) * len(cfg.scenarios)
+            task = bar.add_task("evaluating", total=total, lane_changes="")
+
+            def on_progress(what: str) -> None:
+                bar.update(task, advance=1, lane_changes=what)
+
+            result = evaluate_policies(
+                policies, cfg, out, cfg_path=config_path, workers=workers, progress=on_progress
+            )
+    out_console.print(rich_table(result.summary))
+    for name, path in result.files.items():
+        out_console.print(f"{name}: {path}")
+
+
 def _policy_factory(policy: str) -> Any:
     """A picklable behaviour-policy factory: a baseline, or a trained checkpoint."""
     from lcpipe.sim.runner import baseline_policy
@@ -190,7 +297,7 @@ def _progress() -> Progress:
         TextColumn("[bold]{task.description}"),
         BarColumn(),
         MofNCompleteColumn(),
-        TextColumn("lane changes {task.fields[lane_changes]}"),
+        TextColumn("{task.fields[lane_changes]}"),
         TimeRemainingColumn(),
         console=console,
         transient=False,

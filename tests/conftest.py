@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import numpy as np
 import pytest
 
 from lcpipe import config
@@ -34,7 +33,7 @@ def simulator() -> Callable[..., Simulator]:
 
     def make(*overrides: str, policy: str = "pd", seed: int = 0) -> Simulator:
         cfg = make_scenario("traffic.departure_interval_s=[1e9, 1e9]", *overrides)
-        return Simulator(cfg, np.random.default_rng(seed), baseline(cfg, policy))
+        return Simulator(cfg, seed, baseline(cfg, policy))
 
     return make
 

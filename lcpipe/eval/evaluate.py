@@ -129,7 +129,7 @@ def scenario_config(cfg: EvalConfig, cfg_path: Path | None, index: int) -> Scena
     return config.load(ScenarioConfig, base, extra)
 
 
-def evaluate(
+def evaluate_policies(
     policies: Sequence[EvalPolicy],
     cfg: EvalConfig,
     out: Path,

@@ -81,11 +81,11 @@ class OnlineSource:
             self.dataset / "shards" / f"shard_{shard_index:05d}.mcap",
             "online-qlearning",
         )
-        sim_rng, policy_rng = shard_generators(cfg.seed, shard_index)
+        sim_seed, policy_rng = shard_generators(cfg.seed, shard_index)
         self.policy = _ObservationPolicy(
             cfg.observation, self.scenario.lane_change.yaw_accel_max_radps2, policy_rng
         )
-        self.sim = Simulator(self.scenario, sim_rng, self.policy)
+        self.sim = Simulator(self.scenario, sim_seed, self.policy)
         self.writer = ShardWriter(self.task.path, shard_metadata(self.task))
         self.counts = ShardCounts()
         self.dataset_ids: tuple[str, ...] = ()

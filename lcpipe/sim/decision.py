@@ -1,10 +1,11 @@
 """Decision module: which vehicles are commanded to change lanes, and to which adjacent lane.
 
 Only commanded vehicles change lanes. ``random`` commands each eligible vehicle with probability
-1 − exp(−rate·dt) per step (a Poisson process) toward a random adjacent lane; ``pass_slower``
-commands a vehicle whose leader, within the look-ahead gap, is slower than its own desired speed by
-the margin, toward the left lane (the right one from the leftmost lane). Eligible: lane keeping,
-cool-down over, not within the road-end margin nor the first 50 m (the departure zone).
+1 − exp(−rate·dt) per step (a Poisson process; each draw is keyed by world, vehicle and step)
+toward a random adjacent lane; ``pass_slower`` commands a vehicle whose leader, within the
+look-ahead gap, is slower than its own desired speed by the margin, toward the left lane (the
+right one from the leftmost lane). Eligible: lane keeping, cool-down over, not within the
+road-end margin nor the first 50 m (the departure zone).
 """
 
 from __future__ import annotations
@@ -15,18 +16,21 @@ import numpy as np
 
 from lcpipe.config import LaneChangeConfig
 from lcpipe.data.schemas import EventKind
+from lcpipe.hashing import hash_uniform
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
 from lcpipe.sim.vehicles import LaneChangeStatus, Vehicles
 
 DEPARTURE_ZONE_M = 50.0
+STREAM_COMMAND = 3  # lcpipe.hashing stream of the command draws (see world.py)
 
 
 def issue_commands(
     veh: Vehicles,
     road: Road,
     index: LaneIndex,
-    rng: np.random.Generator,
+    seed: int,
+    step: int,
     cfg: LaneChangeConfig,
     dt_s: float,
     events: Any,
@@ -47,8 +51,9 @@ def issue_commands(
     lane = road.lane_of(veh.d_m[eligible])
     if cfg.decision == "random":
         p = 1.0 - np.exp(-cfg.command_rate_per_s * dt_s)
-        chosen = rng.random(len(eligible)) < p
-        left = rng.random(len(eligible)) < 0.5
+        world, vid = veh.world[eligible], veh.vehicle_id[eligible]
+        chosen = hash_uniform(seed, STREAM_COMMAND, world, vid, step, 0) < p
+        left = hash_uniform(seed, STREAM_COMMAND, world, vid, step, 1) < 0.5
     else:
         s = veh.s_m[eligible]
         lead = index.leader(veh.world[eligible], lane, s)

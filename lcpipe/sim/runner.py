@@ -3,8 +3,9 @@
 A shard is a pure task, (resolved config, seed, shard index, behaviour policy) → one MCAP file:
 nothing in it depends on process-global state, so local runs map shards onto worker processes and
 a cluster engine (Ray) can run the same :func:`run_shard` when users outgrow one machine. The
-random streams of a shard come from ``SeedSequence(seed, spawn_key=(shard_index,))``: one for the
-simulator, one for the behaviour policy's exploration noise.
+random sources of a shard come from ``SeedSequence(seed, spawn_key=(shard_index,))``: a key for
+the simulator's counter-based streams (``lcpipe.hashing``), a generator for the behaviour
+policy's exploration noise.
 """
 
 from __future__ import annotations
@@ -47,12 +48,11 @@ def baseline_policy(cfg: ScenarioConfig, rng: np.random.Generator) -> Policy:
     )
 
 
-def shard_generators(
-    seed: int, shard_index: int
-) -> tuple[np.random.Generator, np.random.Generator]:
-    """Independent (simulator, policy) random generators of one shard."""
+def shard_generators(seed: int, shard_index: int) -> tuple[int, np.random.Generator]:
+    """Independent random sources of one shard: the simulator's 64-bit key and the behaviour
+    policy's generator (exploration noise)."""
     sim_seq, policy_seq = np.random.SeedSequence(seed, spawn_key=(shard_index,)).spawn(2)
-    return np.random.default_rng(sim_seq), np.random.default_rng(policy_seq)
+    return int(sim_seq.generate_state(1, dtype=np.uint64)[0]), np.random.default_rng(policy_seq)
 
 
 @dataclass(frozen=True)
@@ -135,8 +135,8 @@ def run_shard(task: ShardTask, progress: Callable[[int, int, int], None] | None 
     closes every running manoeuvre as truncated, so every logged episode has its final row.
     """
     cfg = task.cfg
-    sim_rng, policy_rng = shard_generators(task.seed, task.shard_index)
-    sim = Simulator(cfg, sim_rng, task.policy_factory(cfg, policy_rng))
+    sim_seed, policy_rng = shard_generators(task.seed, task.shard_index)
+    sim = Simulator(cfg, sim_seed, task.policy_factory(cfg, policy_rng))
     for _ in range(round(cfg.run.warmup_s / cfg.run.dt_s)):
         sim.step(commands=False)
     steps = max(round(cfg.run.duration_s / cfg.run.dt_s), 1)

@@ -31,6 +31,7 @@ import numpy as np
 
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.schemas import EventKind
+from lcpipe.hashing import hash_uniform
 from lcpipe.sim.controllers import Policy
 from lcpipe.sim.decision import issue_commands
 from lcpipe.sim.gap import gap_acceptable, gap_params
@@ -39,6 +40,10 @@ from lcpipe.sim.kinematics import ballistic_step, lateral_step
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
 from lcpipe.sim.vehicles import EpisodeKind, LaneChangeStatus, Vehicles
+
+#: Random streams (``lcpipe.hashing``): every draw is keyed by (seed, stream, world, ...), so a
+#: world's traffic depends on nothing outside it.
+STREAM_FIRST_DEPARTURE, STREAM_DEPARTURE, STREAM_COMMAND = 1, 2, 3
 
 EVENT_FIELDS = (
     "world",
@@ -95,9 +100,9 @@ class _EventBuffer:
 class Simulator:
     """Paper scenario (or any configured one) for ``cfg.run.worlds`` independent worlds."""
 
-    def __init__(self, cfg: ScenarioConfig, rng: np.random.Generator, policy: Policy) -> None:
+    def __init__(self, cfg: ScenarioConfig, seed: int, policy: Policy) -> None:
         self.cfg = cfg
-        self.rng = rng
+        self.seed = int(seed) % 2**64
         self.policy = policy
         self.road = Road(cfg.road)
         self.dt_s = cfg.run.dt_s
@@ -107,9 +112,11 @@ class Simulator:
         self._idm = idm_params(cfg.idm)
         self._gap = gap_params(cfg.lane_change)
         first_departure_max_s = cfg.traffic.departure_interval_s[1]
-        self.next_departure_s = rng.uniform(
-            0.0, first_departure_max_s, size=(self.n_worlds, cfg.road.n_lanes)
+        worlds, lanes = np.ogrid[: self.n_worlds, : cfg.road.n_lanes]
+        self.next_departure_s = first_departure_max_s * hash_uniform(
+            self.seed, STREAM_FIRST_DEPARTURE, worlds, lanes
         )
+        self.departures = np.zeros((self.n_worlds, cfg.road.n_lanes), dtype=np.int64)
         self.next_vehicle_id = np.ones(self.n_worlds, dtype=np.int64)
         self.next_episode_id = 1
         self._events = _EventBuffer()
@@ -146,7 +153,8 @@ class Simulator:
                 v,
                 road,
                 index,
-                self.rng,
+                self.seed,
+                self.step_count,
                 lc,
                 self.dt_s,
                 self._events,
@@ -530,12 +538,16 @@ class Simulator:
         n = len(due_world)
         if n == 0:
             return
-        v0 = self.rng.uniform(*tr.desired_speed_kmh, size=n) / 3.6
-        speed0 = self.rng.uniform(*tr.initial_speed_kmh, size=n) / 3.6
-        speed0 = np.minimum(np.minimum(speed0, v0), safe_speed)
-        self.next_departure_s[due_world, due_lane] = t_next + self.rng.uniform(
-            *tr.departure_interval_s, size=n
-        )
+        count = self.departures[due_world, due_lane]
+        self.departures[due_world, due_lane] += 1
+
+        def draw(substream: int, bounds: tuple[float, float]) -> np.ndarray:
+            u = hash_uniform(self.seed, STREAM_DEPARTURE, due_world, due_lane, count, substream)
+            return bounds[0] + (bounds[1] - bounds[0]) * u
+
+        v0 = draw(0, tr.desired_speed_kmh) / 3.6
+        speed0 = np.minimum(np.minimum(draw(1, tr.initial_speed_kmh) / 3.6, v0), safe_speed)
+        self.next_departure_s[due_world, due_lane] = t_next + draw(2, tr.departure_interval_s)
         self._arrivals = self._new_vehicles(due_world, due_lane, np.zeros(n), speed0, v0)
 
     # -- placing vehicles by hand (tests, notebooks) ------------------------------------------

@@ -14,8 +14,8 @@ from tests.conftest import TINY, make_scenario
 def in_memory_rows(seed: int, shard_index: int) -> list[dict]:
     """The agent rows of one shard, straight from the simulator (same as run_shard)."""
     cfg = make_scenario(*TINY)
-    sim_rng, policy_rng = shard_generators(seed, shard_index)
-    sim = Simulator(cfg, sim_rng, baseline_policy(cfg, policy_rng))
+    sim_seed, policy_rng = shard_generators(seed, shard_index)
+    sim = Simulator(cfg, sim_seed, baseline_policy(cfg, policy_rng))
     for _ in range(round(cfg.run.warmup_s / cfg.run.dt_s)):
         sim.step(commands=False)
     n = round(cfg.run.duration_s / cfg.run.dt_s)

@@ -26,7 +26,7 @@ def test_checkpoint_policy_drives_the_simulator(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     policy = factory(scenario, rng)
     assert isinstance(policy, LearnedPolicy) and policy.name == "learned:paper@5"
-    sim = Simulator(scenario, rng, policy)
+    sim = Simulator(scenario, 0, policy)
     actions = []
     for _ in range(300):
         record = sim.step()

@@ -11,7 +11,7 @@ from tests.conftest import baseline, make_scenario
 def test_departures_and_desired_speeds_match_their_distributions():
     """Light traffic (no blocking): departure intervals U(5, 10) s, v0 U(80, 120) km/h."""
     cfg = make_scenario("run.worlds=20", "lane_change.command_rate_per_s=0")
-    sim = Simulator(cfg, np.random.default_rng(1), baseline(cfg))
+    sim = Simulator(cfg, 1, baseline(cfg))
     times, worlds, lanes, v0 = [], [], [], []
     for _ in range(3000):
         rec = sim.step()
@@ -44,7 +44,7 @@ def test_departures_and_desired_speeds_match_their_distributions():
 @pytest.mark.parametrize("policy", ["pd", "quintic"])
 def test_long_paper_run_with_lane_changes_has_zero_collisions(policy):
     cfg = make_scenario("run.worlds=40", "lane_change.command_rate_per_s=0.05")
-    sim = Simulator(cfg, np.random.default_rng(7), baseline(cfg, policy))
+    sim = Simulator(cfg, 7, baseline(cfg, policy))
     kinds = []
     for _ in range(500):
         sim.step(commands=False)
@@ -57,7 +57,7 @@ def test_long_paper_run_with_lane_changes_has_zero_collisions(policy):
 
 def test_vehicles_leave_at_road_end_and_on_road_count_is_paper_like():
     cfg = make_scenario("run.worlds=10")
-    sim = Simulator(cfg, np.random.default_rng(3), baseline(cfg))
+    sim = Simulator(cfg, 3, baseline(cfg))
     counts = []
     for i in range(2000):
         rec = sim.step()
@@ -70,7 +70,7 @@ def test_vehicles_leave_at_road_end_and_on_road_count_is_paper_like():
 def test_same_seed_gives_identical_trajectories():
     def run(seed):
         cfg = make_scenario("run.worlds=3", "lane_change.command_rate_per_s=0.1")
-        sim = Simulator(cfg, np.random.default_rng(seed), baseline(cfg))
+        sim = Simulator(cfg, seed, baseline(cfg))
         return [sim.step() for _ in range(800)]
 
     a, b, c = run(5), run(5), run(6)

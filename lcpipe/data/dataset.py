@@ -235,7 +235,7 @@ _SHARD_OPTIONAL: dict[str, tuple[type | tuple[type, ...], Any]] = {
 }
 
 
-def _check_shard_file(name: str, file: Path, i: int) -> None:
+def _check_shard_file(name: str, file: Path | str, i: int) -> None:
     """A shard's file must be a plain relative path inside the dataset folder (a manifest from
     elsewhere must not make a pull write outside its destination)."""
     parts = Path(name).parts
@@ -243,12 +243,12 @@ def _check_shard_file(name: str, file: Path, i: int) -> None:
         raise DataFormatError(f"{file}: shards[{i}].file {name!r} is not a path inside the dataset")
 
 
-def parse_manifest(data: Any, file: Path) -> Manifest:
+def parse_manifest(data: Any, file: Path | str) -> Manifest:
     """Validate a manifest already parsed from JSON (``file`` names it in errors)."""
     return _parse_manifest(data, file)
 
 
-def _parse_manifest(data: Any, file: Path) -> Manifest:
+def _parse_manifest(data: Any, file: Path | str) -> Manifest:
     if not isinstance(data, dict):
         raise DataFormatError(f"{file}: not a dataset manifest (expected a JSON object)")
     version = data.get("format_version")
@@ -301,7 +301,15 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
     try:
         text = file.read_text()
     except FileNotFoundError:
+        if not file.parent.exists():
+            raise DatasetError(
+                f"{file.parent}: no such dataset (the folder does not exist)"
+            ) from None
         raise DatasetError(f"{file.parent}: not a dataset (no {MANIFEST_NAME})") from None
+    except (NotADirectoryError, IsADirectoryError):
+        raise DatasetError(f"{file.parent}: not a dataset folder") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DatasetError(f"{file}: cannot read it ({exc})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:

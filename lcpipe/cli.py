@@ -210,7 +210,7 @@ def train(
         if from_logs:
             report = train_offline(cfg, from_logs, run_dir, resume=resume, on_log=on_log)
         else:
-            scn = load_scenario(scenario, [*cfg.online_overrides(), *(scenario_set or [])])
+            scn = load_scenario(scenario, [*cfg.online.scenario_overrides(), *(scenario_set or [])])
             report = train_online(cfg, scn, run_dir, resume=resume, on_log=on_log)
     table = Table(title=f"run {run_dir}")
     table.add_column("quantity")

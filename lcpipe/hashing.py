@@ -15,16 +15,16 @@ _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
 
 def splitmix64(x: np.ndarray) -> np.ndarray:
     """SplitMix64 finaliser (Steele, Lea, Flood 2014) on a uint64 array, wrapping arithmetic."""
-    with np.errstate(over="ignore"):
-        z = np.asarray(x, dtype=np.uint64) + _GOLDEN
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        return z ^ (z >> np.uint64(31))
+    z = np.asarray(x, dtype=np.uint64) + _GOLDEN
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
 
 
-def hash_uniform(*keys: np.ndarray | int) -> np.ndarray:
-    """Uniforms in [0, 1) from integer keys (broadcast together), one per key combination."""
-    h = splitmix64(np.asarray(keys[0], dtype=np.uint64))
-    for key in keys[1:]:
+def hash_uniform(seed: int, *keys: np.ndarray | int) -> np.ndarray:
+    """Uniforms in [0, 1) from a seed and integer keys (broadcast together; each key is one
+    SplitMix64 round, so pack small keys into one: ``(world << 32) | vehicle_id``)."""
+    h = splitmix64(np.atleast_1d(np.asarray(seed, dtype=np.uint64)))
+    for key in keys:
         h = splitmix64(h ^ np.asarray(key, dtype=np.int64).astype(np.uint64))
     return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53

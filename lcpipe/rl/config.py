@@ -91,6 +91,28 @@ class OfflineConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class OnlineConfig:
+    """The simulator in the loop (``lcpipe train`` without ``--from-logs``): the scenario file
+    given with ``--scenario`` (default ``configs/paper.toml``) with these values on top."""
+
+    worlds: int = param(
+        8, "worlds side by side; each step adds every lane-changing agent's transition", lo=1
+    )
+    command_rate_per_s: float = param(
+        0.05, "lane-change commands per eligible vehicle per second in the loop [1/s]", lo=0.0
+    )
+    warmup_s: float = param(40.0, "simulated time before the first step, road filling [s]", lo=0)
+
+    def scenario_overrides(self) -> list[str]:
+        """These values as dotted overrides of the scenario config."""
+        return [
+            f"run.worlds={self.worlds}",
+            f"lane_change.command_rate_per_s={self.command_rate_per_s}",
+            f"run.warmup_s={self.warmup_s}",
+        ]
+
+
+@dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """Everything that defines a training run; the resolved form is stored with every checkpoint."""
 
@@ -133,6 +155,7 @@ class TrainConfig:
     target: TargetConfig = TargetConfig()
     exploration: ExplorationConfig = ExplorationConfig()
     offline: OfflineConfig = OfflineConfig()
+    online: OnlineConfig = OnlineConfig()
     #: per-step reward weights, paper eqs. (3)-(5), handed to the transition source (the online
     #: source computes rewards with them)
     reward: RewardConfig = RewardConfig()  # noqa: RUF009 (frozen, immutable)

@@ -51,9 +51,10 @@ def issue_commands(
     lane = road.lane_of(veh.d_m[eligible])
     if cfg.decision == "random":
         p = 1.0 - np.exp(-cfg.command_rate_per_s * dt_s)
-        world, vid = veh.world[eligible], veh.vehicle_id[eligible]
-        chosen = hash_uniform(seed, STREAM_COMMAND, world, vid, step, 0) < p
-        left = hash_uniform(seed, STREAM_COMMAND, world, vid, step, 1) < 0.5
+        vehicle_key = (veh.world[eligible] << 32) | veh.vehicle_id[eligible]
+        u = hash_uniform(seed, (STREAM_COMMAND << 40) | step, vehicle_key)
+        chosen = u < p
+        left = (u / p) % 1.0 < 0.5  # given u < p, u/p is again uniform: the side draw
     else:
         s = veh.s_m[eligible]
         lead = index.leader(veh.world[eligible], lane, s)

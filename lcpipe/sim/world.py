@@ -114,7 +114,7 @@ class Simulator:
         first_departure_max_s = cfg.traffic.departure_interval_s[1]
         worlds, lanes = np.ogrid[: self.n_worlds, : cfg.road.n_lanes]
         self.next_departure_s = first_departure_max_s * hash_uniform(
-            self.seed, STREAM_FIRST_DEPARTURE, worlds, lanes
+            self.seed, STREAM_FIRST_DEPARTURE, (worlds << 8) | lanes
         )
         self.departures = np.zeros((self.n_worlds, cfg.road.n_lanes), dtype=np.int64)
         self.next_vehicle_id = np.ones(self.n_worlds, dtype=np.int64)
@@ -542,7 +542,8 @@ class Simulator:
         self.departures[due_world, due_lane] += 1
 
         def draw(substream: int, bounds: tuple[float, float]) -> np.ndarray:
-            u = hash_uniform(self.seed, STREAM_DEPARTURE, due_world, due_lane, count, substream)
+            key = (due_world << 40) | (due_lane << 32) | count
+            u = hash_uniform(self.seed, (STREAM_DEPARTURE << 8) | substream, key)
             return bounds[0] + (bounds[1] - bounds[0]) * u
 
         v0 = draw(0, tr.desired_speed_kmh) / 3.6

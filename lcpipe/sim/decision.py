@@ -54,7 +54,7 @@ def issue_commands(
         vehicle_key = (veh.world[eligible] << 32) | veh.vehicle_id[eligible]
         u = hash_uniform(seed, (STREAM_COMMAND << 40) | step, vehicle_key)
         chosen = u < p
-        left = (u / p) % 1.0 < 0.5  # given u < p, u/p is again uniform: the side draw
+        left = u < 0.5 * p  # given u < p, u/p is again uniform: one draw picks the side too
     else:
         s = veh.s_m[eligible]
         lead = index.leader(veh.world[eligible], lane, s)

@@ -302,9 +302,7 @@ def load_manifest(path: str | os.PathLike[str]) -> Manifest:
         text = file.read_text()
     except FileNotFoundError:
         if not file.parent.exists():
-            raise DatasetError(
-                f"{file.parent}: no such dataset (the folder does not exist)"
-            ) from None
+            raise DatasetError(f"{file.parent}: not a dataset (no such folder)") from None
         raise DatasetError(f"{file.parent}: not a dataset (no {MANIFEST_NAME})") from None
     except (NotADirectoryError, IsADirectoryError):
         raise DatasetError(f"{file.parent}: not a dataset folder") from None

@@ -28,8 +28,9 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
-console = Console(stderr=True)
-out_console = Console()
+# Piped or captured output gets wide lines rather than tables cut to 80 columns.
+console = Console(stderr=True, width=None if sys.stderr.isatty() else 250)
+out_console = Console(width=None if sys.stdout.isatty() else 250)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -277,6 +278,30 @@ def evaluate(
                 policies, cfg, out, cfg_path=config_path, workers=workers, progress=on_progress
             )
     out_console.print(rich_table(result.summary))
+    for name, path in result.files.items():
+        out_console.print(f"{name}: {path}")
+
+
+@app.command()
+@user_errors
+def pipeline(
+    config_path: Annotated[
+        Path, typer.Option("--config", "-c", help="pipeline TOML (configs/quickstart.toml)")
+    ] = Path("configs/quickstart.toml"),
+    workers: Annotated[int | None, typer.Option(min=1, help="worker processes")] = None,
+    overrides: SetOpt = None,
+) -> None:
+    """Simulate → train from the logs → evaluate against the baselines, in one command."""
+    from lcpipe.eval.tables import rich_table
+    from lcpipe.pipeline import run_pipeline
+
+    def say(text: str) -> None:
+        console.print(text, highlight=False)
+
+    out = run_pipeline(config_path, overrides or [], workers=workers, say=say)
+    result = out["result"]
+    out_console.print(rich_table(result.summary))
+    out_console.print(f"dataset: {out['dataset']}\nrun: {out['run']}\nresults: {out['results']}")
     for name, path in result.files.items():
         out_console.print(f"{name}: {path}")
 

@@ -155,6 +155,7 @@ def load_checkpoint(path: Path | str, *, train_state: bool = False) -> Checkpoin
                 "load it with the lcpipe version that wrote it"
             )
         cfg = parse(TrainConfig, meta["config"], source=str(step_dir / META_FILE))
+        _check_observation(step_dir / META_FILE, cfg.observation, meta)
         model = QNetwork(int(meta["obs_dim"]), cfg.network)
         model.load_state_dict(load_file(str(step_dir / MODEL_FILE)), strict=True)
         state = load_file(str(step_dir / STATE_FILE)) if train_state else None
@@ -167,6 +168,18 @@ def load_checkpoint(path: Path | str, *, train_state: bool = False) -> Checkpoin
     return Checkpoint(
         path=step_dir, step=step, config=cfg, meta=meta, model=model, train_state=state
     )
+
+
+def _check_observation(file: Path, spec: str, meta: Mapping[str, Any]) -> None:
+    """Refuse a checkpoint whose observation does not match the spec of this lcpipe."""
+    fields = list(spec_fields(spec))
+    trained = meta.get("observation_fields", fields)
+    if list(trained) != fields or int(meta["obs_dim"]) != len(fields):
+        raise CheckpointError(
+            f"{file}: observation_fields = {trained} (obs_dim {meta['obs_dim']}) do not match "
+            f"spec {spec!r} of this lcpipe ({fields}); evaluate it with the lcpipe version that "
+            "trained it"
+        )
 
 
 def check_resumable(ckpt: Checkpoint, cfg: TrainConfig) -> None:

@@ -93,6 +93,16 @@ def _event_names(kinds: np.ndarray) -> np.ndarray:
     return out
 
 
+def episodes_markdown() -> str:
+    """The Markdown table of ``episodes.parquet``'s columns (in ``datasets/README.md``)."""
+    schema = _schema("episodes", "")
+    lines = ["| column | type | meaning [unit] |", "|---|---|---|"]
+    for f in schema:
+        doc = (f.metadata or {}).get(b"doc", b"").decode().replace("|", "\\|")
+        lines.append(f"| `{f.name}` | {f.type} | {doc} |")
+    return "\n".join(lines) + "\n"
+
+
 def export_parquet(
     path: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -170,4 +180,4 @@ def export_parquet(
     return record
 
 
-__all__ = ["TABLES", "export_parquet"]
+__all__ = ["TABLES", "episodes_markdown", "export_parquet"]

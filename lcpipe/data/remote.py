@@ -285,6 +285,16 @@ def _download(loc: Location, rel: str, dst: Path, sha256: str, progress: Progres
     return done
 
 
+def _interrupted_pull(folder: Path) -> bool:
+    """Whether ``folder`` holds only what an interrupted pull leaves: ``shards/`` with shard
+    files and ``*.part`` downloads, no manifest."""
+    if [p.name for p in folder.iterdir()] != [SHARDS_DIR]:
+        return False
+    return all(
+        p.is_file() and p.name.endswith((".mcap", ".part")) for p in (folder / SHARDS_DIR).iterdir()
+    )
+
+
 def pull(
     url: str,
     dest: str | os.PathLike[str],
@@ -308,6 +318,8 @@ def pull(
             here = None
         if here is not None and here.dataset_id == manifest.dataset_id:
             resuming = True
+        elif here is None and _interrupted_pull(folder):
+            resuming = True  # every shard already there is hash-checked below
         elif not overwrite:
             what = f"dataset {here.name} ({here.dataset_id[:12]})" if here else "files"
             raise DatasetError(f"{folder}: already holds {what}; pull into a new folder")

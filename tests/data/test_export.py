@@ -86,3 +86,15 @@ def test_export_refusals(exported, tmp_path):
     assert (
         list(only["tables"]) == ["episodes"] and not (tmp_path / "ep" / "agents.parquet").exists()
     )
+
+
+def test_readme_documents_the_episode_table():
+    from pathlib import Path
+
+    from lcpipe.data.export import episodes_markdown
+
+    readme = Path(__file__).resolve().parents[2] / "datasets" / "README.md"
+    assert episodes_markdown() in readme.read_text(), (
+        "datasets/README.md is out of date: paste lcpipe.data.export.episodes_markdown() into "
+        "its Parquet export section"
+    )

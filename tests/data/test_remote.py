@@ -82,6 +82,13 @@ def test_push_pull_through_s3(s3, datasets, tmp_path):
     assert verify_dataset(tmp_path / "copy") == []
     again = pull(url, tmp_path / "copy")  # resuming into the same dataset: nothing to fetch
     assert again.transferred == [] and len(again.skipped) == 2
+    # an interrupted pull (no manifest yet, a shard half there) is resumed
+    (tmp_path / "copy" / "manifest.json").unlink()
+    half = tmp_path / "copy" / "shards" / "shard_00001.mcap"
+    half.write_bytes(half.read_bytes()[:1000])
+    resumed = pull(url, tmp_path / "copy")
+    assert resumed.transferred == ["shards/shard_00001.mcap"]
+    _same_files(a, tmp_path / "copy")
     with pytest.raises(DatasetError, match="already holds dataset"):
         pull(f"s3://{BUCKET}/datasets/a", tiny.copy(b, tmp_path / "b"))
 

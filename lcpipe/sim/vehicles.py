@@ -79,7 +79,8 @@ class Vehicles:
 
     def take(self, index: np.ndarray) -> Vehicles:
         """A new state holding the vehicles selected by a boolean mask or an index array."""
-        return Vehicles(self.floats[:, index], self.ints[:, index])
+        index = np.flatnonzero(index) if index.dtype == np.bool_ else index
+        return Vehicles(np.take(self.floats, index, axis=1), np.take(self.ints, index, axis=1))
 
     def extend(self, other: Vehicles) -> Vehicles:
         """A new state with ``other``'s vehicles appended."""

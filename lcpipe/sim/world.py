@@ -192,6 +192,10 @@ class Simulator:
     # -- A. removal ---------------------------------------------------------------------------
 
     def _remove_departed(self) -> None:
+        """Drop departed and collided vehicles, join last step's departures, and store the
+        vehicles in last step's sorted order so that this step's sort sees nearly sorted keys."""
+        if self._arrivals is not None:
+            self.veh, self._arrivals = self.veh.extend(self._arrivals), None
         v = self.veh
         left = v.s_m >= self.road.length_m
         running = np.flatnonzero(left & v.is_agent & (v.remove == 0))
@@ -201,16 +205,12 @@ class Simulator:
             rows["accel_mps2"] = v.accel_mps2[running]
             self._pending_final.append((None, rows))
         self._events.add(EventKind.LEFT, v, np.flatnonzero(left))
-        # Keep the vehicles in last step's sorted order (departures appended), so this step's
-        # sort sees nearly sorted keys.
         order = np.arange(len(v))
-        if self._index is not None:
+        if self._index is not None:  # vehicles added since the last sort go last
             built = len(self._index.primary_position)
             order = np.concatenate([self._index.primary_order(), order[built:]])
         keep = ~(left | (v.remove != 0))
         self.veh = v.take(order[keep[order]])
-        if self._arrivals is not None:
-            self.veh, self._arrivals = self.veh.extend(self._arrivals), None
 
     # -- C. collisions ------------------------------------------------------------------------
 

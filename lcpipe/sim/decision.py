@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 
 from lcpipe.config import LaneChangeConfig
-from lcpipe.data.schemas import EventKind
+from lcpipe.data.schemas import EventKind, LaneChangeStatus
 from lcpipe.hashing import hash_uniform
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
-from lcpipe.sim.vehicles import LaneChangeStatus, Vehicles
+from lcpipe.sim.vehicles import Vehicles
 
 DEPARTURE_ZONE_M = 50.0
 STREAM_COMMAND = 3  # lcpipe.hashing stream of the command draws (see world.py)
@@ -40,7 +40,7 @@ def issue_commands(
     if road.n_lanes < 2:
         return
     eligible = np.flatnonzero(
-        (veh.status == LaneChangeStatus.KEEPING)
+        (veh.status == LaneChangeStatus.LANE_KEEPING)
         & (veh.timer_s <= 0.0)
         & (veh.remove == 0)
         & (veh.s_m > DEPARTURE_ZONE_M)
@@ -68,7 +68,7 @@ def issue_commands(
     target = np.where(target >= road.n_lanes, lane - 1, target)
     target = np.where(target < 0, lane + 1, target)
     which, target = eligible[chosen], target[chosen]
-    veh.status[which] = LaneChangeStatus.WAITING
+    veh.status[which] = LaneChangeStatus.WAITING_FOR_GAP
     veh.origin_lane[which] = lane[chosen]
     veh.target_lane[which] = target
     veh.timer_s[which] = cfg.command_wait_s

@@ -6,24 +6,9 @@ worlds are stored together (``world`` says which), and the step works on whole a
 
 from __future__ import annotations
 
-from enum import IntEnum
-
 import numpy as np
 
-
-class LaneChangeStatus(IntEnum):
-    """What a vehicle is doing laterally (logged as ``lc_status``)."""
-
-    KEEPING = 0  # lane keeping on a lane centre
-    WAITING = 1  # commanded, waiting for an acceptable target-lane gap
-    CHANGING = 2  # lane-change manoeuvre under the lateral controller
-    RETURNING = 3  # aborted; steering back to the original lane centre
-
-
-class EpisodeKind(IntEnum):
-    LANE_CHANGE = 0
-    RETURN = 1
-
+from lcpipe.data.schemas import LaneChangeStatus
 
 FLOAT_FIELDS = (
     "s_m",
@@ -39,12 +24,12 @@ FLOAT_FIELDS = (
 INT_FIELDS = (
     "world",  # index of the world the vehicle lives in
     "vehicle_id",  # unique within its world (1, 2, ...)
-    "status",  # LaneChangeStatus
+    "status",  # lcpipe.data.schemas.LaneChangeStatus
     "origin_lane",
     "target_lane",  # the current lane while keeping
     "episode_id",  # 0 when not in a manoeuvre
     "episode_start_step",
-    "episode_kind",  # EpisodeKind
+    "episode_kind",  # lcpipe.data.schemas.AgentKind
     "rejected_logged",  # 1 once a GAP_REJECTED event was logged for the current command
     "remove",  # 1: removed at the start of the next step (collided)
 )
@@ -92,7 +77,7 @@ class Vehicles:
     @property
     def is_agent(self) -> np.ndarray:
         """Vehicles under lateral control (changing lanes or returning)."""
-        return self.status >= LaneChangeStatus.CHANGING
+        return self.status >= LaneChangeStatus.CHANGING_LANES
 
 
 def _row(table: str, i: int) -> property:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lcpipe.config import ScenarioConfig
-from lcpipe.data.schemas import EventKind
+from lcpipe.data.schemas import AgentKind, EventKind, LaneChangeStatus
 from lcpipe.hashing import hash_uniform
 from lcpipe.sim.controllers import Policy
 from lcpipe.sim.decision import issue_commands
@@ -39,7 +39,7 @@ from lcpipe.sim.idm import idm_acceleration, idm_params
 from lcpipe.sim.kinematics import ballistic_step, lateral_step
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
-from lcpipe.sim.vehicles import EpisodeKind, LaneChangeStatus, Vehicles
+from lcpipe.sim.vehicles import Vehicles
 
 #: Random streams (``lcpipe.hashing``): every draw is keyed by (seed, stream, world, ...), so a
 #: world's traffic depends on nothing outside it.
@@ -255,7 +255,7 @@ class Simulator:
         if close:
             timed_out = running
         else:
-            changing = np.flatnonzero(running & (v.status == LaneChangeStatus.CHANGING))
+            changing = np.flatnonzero(running & (v.status == LaneChangeStatus.CHANGING_LANES))
             aborted[changing[~self._gap_ok(index, changing)]] = True
             timed_out = running & ~aborted & (elapsed_s >= lc.max_duration_s - 1e-9)
         for mask, outcome in (
@@ -269,7 +269,7 @@ class Simulator:
                 self._pending_final.append((which, self._finish(which, outcome)))
         if aborted.any():
             self._start_episodes(
-                np.flatnonzero(aborted), v.origin_lane[aborted], EpisodeKind.RETURN
+                np.flatnonzero(aborted), v.origin_lane[aborted], AgentKind.RETURN_AFTER_ABORT
             )
 
     def _finish(self, which: np.ndarray, outcome: str) -> dict[str, np.ndarray]:
@@ -296,32 +296,30 @@ class Simulator:
         if outcome == "aborted":
             return rows
         if outcome == "collided":
-            v.status[which] = LaneChangeStatus.KEEPING
+            v.status[which] = LaneChangeStatus.LANE_KEEPING
             v.episode_id[which] = 0
             return rows
         lane = v.target_lane[which] if outcome == "terminated" else self.road.lane_of(v.d_m[which])
         v.d_m[which] = self.road.lane_center_m(lane)
         v.heading_rad[which] = 0.0
-        v.status[which] = LaneChangeStatus.KEEPING
+        v.status[which] = LaneChangeStatus.LANE_KEEPING
         v.target_lane[which] = lane
         v.origin_lane[which] = lane
         v.episode_id[which] = 0
         v.timer_s[which] = self.cfg.lane_change.cooldown_s
         return rows
 
-    def _start_episodes(
-        self, which: np.ndarray, target_lane: np.ndarray, kind: EpisodeKind
-    ) -> None:
+    def _start_episodes(self, which: np.ndarray, target_lane: np.ndarray, kind: AgentKind) -> None:
         v = self.veh
         n = len(which)
         origin = (
             self.road.lane_of(v.d_m[which])
-            if kind == EpisodeKind.LANE_CHANGE
+            if kind == AgentKind.LANE_CHANGE
             else v.target_lane[which]
         )
         v.status[which] = (
-            LaneChangeStatus.CHANGING
-            if kind == EpisodeKind.LANE_CHANGE
+            LaneChangeStatus.CHANGING_LANES
+            if kind == AgentKind.LANE_CHANGE
             else LaneChangeStatus.RETURNING
         )
         v.origin_lane[which] = origin
@@ -354,19 +352,19 @@ class Simulator:
 
     def _check_waiting(self, index: LaneIndex) -> None:
         v = self.veh
-        waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING) & (v.remove == 0))
+        waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING_FOR_GAP) & (v.remove == 0))
         room = v.s_m[waiting] < self.road.length_m - self.cfg.lane_change.road_end_margin_m
         ok = self._gap_ok(index, waiting) & room
         accepted, rejected = waiting[ok], waiting[~ok]
         self._events.add(EventKind.GAP_ACCEPTED, v, accepted)
-        self._start_episodes(accepted, v.target_lane[accepted], EpisodeKind.LANE_CHANGE)
+        self._start_episodes(accepted, v.target_lane[accepted], AgentKind.LANE_CHANGE)
         first = rejected[v.rejected_logged[rejected] == 0]
         self._events.add(EventKind.GAP_REJECTED, v, first)
         v.rejected_logged[first] = 1
         v.timer_s[rejected] -= self.dt_s
         expired = rejected[v.timer_s[rejected] <= 0.0]
         self._events.add(EventKind.COMMAND_EXPIRED, v, expired)
-        v.status[expired] = LaneChangeStatus.KEEPING
+        v.status[expired] = LaneChangeStatus.LANE_KEEPING
         v.target_lane[expired] = v.origin_lane[expired]
         v.timer_s[expired] = self.cfg.lane_change.cooldown_s
 
@@ -499,7 +497,7 @@ class Simulator:
         v.s_m += ds
         v.speed_mps[:] = speed_new
         v.accel_mps2[:] = accel
-        v.timer_s[v.status == LaneChangeStatus.KEEPING] -= dt
+        v.timer_s[v.status == LaneChangeStatus.LANE_KEEPING] -= dt
 
     def _rewards(self, agents: np.ndarray, yaw_accel: np.ndarray) -> dict[str, np.ndarray]:
         """Paper eqs. (3)–(5) on the post-step state: r_acce = −w·|a_yaw|, r_rate = −w·|ω|,
@@ -601,7 +599,7 @@ class Simulator:
         """Command one vehicle to change to ``target_lane`` (as the decision module would)."""
         v = self.veh
         (which,) = np.flatnonzero((v.world == world) & (v.vehicle_id == vehicle_id))
-        v.status[which] = LaneChangeStatus.WAITING
+        v.status[which] = LaneChangeStatus.WAITING_FOR_GAP
         v.origin_lane[which] = v.target_lane[which]
         v.target_lane[which] = target_lane
         v.timer_s[which] = self.cfg.lane_change.command_wait_s

@@ -431,7 +431,13 @@ def recover(
     manifest = load_manifest(folder)
     name = _target_name(target)
     entry = next((s for s in manifest.shards if Path(s.file).name == name), None)
-    if entry is not None and target.name == name and not _needs_recovery(folder, entry):
+    if target.name != name:  # a leftover (*.incomplete.mcap, *.tmp, *.orig)
+        if entry is not None:
+            raise DatasetError(
+                f"{target}: the manifest already lists {entry.file} (a re-run finished it); "
+                "delete the leftover if it is not needed"
+            )
+    elif entry is not None and not _needs_recovery(folder, entry):
         return [_intact(folder, entry)]
     return [_recover_one(folder, manifest, target, entry, keep_original)]
 

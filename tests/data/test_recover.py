@@ -172,3 +172,20 @@ def test_recover_refuses_a_foreign_shard(chunky, tmp_path):
         recover(folder)
     data = json.loads((folder / "manifest.json").read_text())
     assert len(data["shards"]) == 2
+
+
+def test_recover_one_shard_of_a_dataset(chunky, tmp_path):
+    folder = tiny.copy(chunky, tmp_path / "ds")
+    shard = folder / "shards" / "shard_00000.mcap"
+    (report,) = recover(shard)
+    assert report.action == "intact"
+    blob = shard.read_bytes()
+    shard.write_bytes(blob[: len(blob) // 2])
+    (report,) = recover(shard)
+    assert report.action == "rewritten" and verify_dataset(folder) == []
+    leftover = folder / "shards" / "shard_00001.incomplete.mcap"
+    leftover.write_bytes((folder / "shards" / "shard_00001.mcap").read_bytes())
+    with pytest.raises(DatasetError, match=r"already lists shards/shard_00001\.mcap"):
+        recover(leftover)
+    with pytest.raises(DatasetError, match="recovered in place"):
+        recover(shard, out=tmp_path / "x.mcap")

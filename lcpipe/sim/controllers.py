@@ -152,10 +152,12 @@ class ExplorationPolicy:
         return np.clip(action + noise, -self.yaw_accel_max_radps2, self.yaw_accel_max_radps2)
 
     def _ou_step(self, episode_id: np.ndarray, eps: np.ndarray) -> np.ndarray:
-        pos = np.searchsorted(self._ou_ids, episode_id)
-        pos_c = np.minimum(pos, max(len(self._ou_ids) - 1, 0))
-        known = (pos < len(self._ou_ids)) & (self._ou_ids[pos_c] == episode_id)
-        prev = np.where(known, self._ou_state[pos_c] if len(self._ou_ids) else 0.0, 0.0)
+        """Advance each episode's noise state (a new episode starts at 0); keep only these."""
+        prev = np.zeros(len(episode_id))
+        if len(self._ou_ids):
+            pos = np.minimum(np.searchsorted(self._ou_ids, episode_id), len(self._ou_ids) - 1)
+            known = self._ou_ids[pos] == episode_id
+            prev[known] = self._ou_state[pos[known]]
         theta_dt = self.ou_theta_per_s * self.dt_s
         state = prev * (1.0 - theta_dt) + self.std_radps2 * np.sqrt(2.0 * theta_dt) * eps
         order = np.argsort(episode_id)

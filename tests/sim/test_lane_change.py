@@ -82,3 +82,21 @@ def test_episode_rows_chain_states_and_end_with_a_final_row(simulator):
     np.testing.assert_allclose(
         agents["r_acce"][:-1], -np.abs(agents["action_yaw_accel_radps2"][:-1])
     )
+
+
+def test_pass_slower_commands_only_vehicles_behind_a_slower_leader(simulator):
+    sim = simulator("lane_change.decision='pass_slower'", "road.length_m=3000")
+    # lane 0: a slow leader (20 m/s) 40 m ahead of a vehicle that wants 30 m/s;
+    # lane 2: a vehicle alone on a free road.
+    sim.add_vehicles(
+        [0, 0, 0], [0, 0, 2], [300.0, 255.0, 300.0], [20.0, 25.0, 25.0], [20.0, 30.0, 25.0]
+    )
+    kinds, who = [], []
+    for _ in range(5):
+        ev = sim.step().events
+        kinds += ev["kind"].tolist()
+        who += ev["vehicle_id"].tolist()
+    commanded = {v for k, v in zip(kinds, who, strict=True) if k == EventKind.COMMANDED}
+    assert commanded == {2}
+    ego = sim.veh.vehicle_id == 2
+    assert sim.veh.target_lane[ego][0] == 1  # to the left lane, to pass

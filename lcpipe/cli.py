@@ -6,20 +6,18 @@ the only place that turns them into ``error: ...`` on stderr and a non-zero exit
 
 from __future__ import annotations
 
-import functools
 import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from lcpipe import config
+from lcpipe.cli_common import console, out_console, user_errors
+from lcpipe.cli_dataset import dataset_app
 from lcpipe.config import ScenarioConfig
-from lcpipe.errors import LcpipeError
 
 app = typer.Typer(
     help="lcpipe: simulate lane changes, train quadratic-Q controllers, evaluate them.",
@@ -28,12 +26,7 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Inspect configs.", no_args_is_help=True)
 app.add_typer(config_app, name="config")
-# Piped or captured output gets wide lines rather than tables cut to 80 columns.
-console = Console(stderr=True, width=None if sys.stderr.isatty() else 250)
-out_console = Console(width=None if sys.stdout.isatty() else 250)
-
-F = TypeVar("F", bound=Callable[..., Any])
-
+app.add_typer(dataset_app, name="dataset")
 ConfigOpt = Annotated[Path, typer.Option("--config", "-c", help="scenario TOML (configs/*.toml)")]
 SetOpt = Annotated[
     list[str] | None,
@@ -41,23 +34,6 @@ SetOpt = Annotated[
         "--set", help="dotted override KEY=VALUE, e.g. traffic.departure_interval_s=[4,8]"
     ),
 ]
-
-
-def user_errors(fn: F) -> F:
-    """Turn library errors into a one-line message and exit code 1 (2 for a Ctrl-C)."""
-
-    @functools.wraps(fn)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return fn(*args, **kwargs)
-        except LcpipeError as exc:
-            console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-            raise typer.Exit(1) from None
-        except KeyboardInterrupt:
-            console.print("[bold red]interrupted[/]")
-            raise typer.Exit(130) from None
-
-    return wrapper  # type: ignore[return-value]
 
 
 def load_scenario(path: Path | None, overrides: list[str] | None) -> ScenarioConfig:
@@ -184,7 +160,9 @@ def train(
     out: Annotated[Path | None, typer.Option("--out", "-o", help="run folder runs/<name>")] = None,
     from_logs: Annotated[
         list[str] | None,
-        typer.Option("--from-logs", help="dataset folder or glob (repeat for several); offline"),
+        typer.Option(
+            "--from-logs", help="dataset folder, glob or URL (repeat for several); offline"
+        ),
     ] = None,
     scenario: Annotated[
         Path, typer.Option(help="online: scenario TOML of the simulator in the loop")
@@ -197,6 +175,7 @@ def train(
 ) -> None:
     """Train the quadratic-Q controller: offline from logged datasets, or online (simulator in the
     loop, every step logged to runs/<name>/dataset/)."""
+    from lcpipe.data.remote import resolve_dataset
     from lcpipe.rl.config import TrainConfig
     from lcpipe.rl.run import train_offline, train_online
 
@@ -209,7 +188,8 @@ def train(
             bar.update(task, completed=record["step"], lane_changes=f"loss {record['td_loss']:.4f}")
 
         if from_logs:
-            report = train_offline(cfg, from_logs, run_dir, resume=resume, on_log=on_log)
+            datasets = [resolve_dataset(d) for d in from_logs]
+            report = train_offline(cfg, datasets, run_dir, resume=resume, on_log=on_log)
         else:
             scn = load_scenario(scenario, [*cfg.online.scenario_overrides(), *(scenario_set or [])])
             report = train_online(cfg, scn, run_dir, resume=resume, on_log=on_log)
@@ -234,7 +214,8 @@ def evaluate(
         Path, typer.Option("--config", "-c", help="evaluation TOML (configs/eval/*.toml)")
     ] = Path("configs/eval/paper.toml"),
     logs: Annotated[
-        list[Path] | None, typer.Option("--logs", help="evaluate a logged dataset instead")
+        list[str] | None,
+        typer.Option("--logs", help="evaluate a logged dataset (folder or URL) instead"),
     ] = None,
     lane_changes: Annotated[
         int | None, typer.Option("--episodes", help="lane changes per policy and scenario")
@@ -250,6 +231,7 @@ def evaluate(
     overrides: SetOpt = None,
 ) -> None:
     """Compare policies on held-out scenarios; metric tables (md/csv/parquet) and plots."""
+    from lcpipe.data.remote import resolve_dataset
     from lcpipe.eval.config import EvalConfig
     from lcpipe.eval.evaluate import evaluate_logs, evaluate_policies, resolve_policies
     from lcpipe.eval.tables import rich_table
@@ -261,7 +243,7 @@ def evaluate(
         extra.append(f"seed={seed}")
     cfg = config.load(EvalConfig, config_path, extra)
     if logs:
-        result = evaluate_logs(logs, cfg, out)
+        result = evaluate_logs([resolve_dataset(d) for d in logs], cfg, out)
     else:
         names = [b for b in baselines.split(",") if b.strip()]
         policies = resolve_policies(targets or [], names, all_checkpoints=all_checkpoints)

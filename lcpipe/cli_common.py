@@ -9,6 +9,7 @@ circular import.)
 from __future__ import annotations
 
 import functools
+import sys
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -17,8 +18,9 @@ from rich.console import Console
 
 from lcpipe.errors import LcpipeError
 
-console = Console(stderr=True)
-out_console = Console()
+# Piped or captured output gets wide lines rather than tables cut to 80 columns.
+console = Console(stderr=True, width=None if sys.stderr.isatty() else 250)
+out_console = Console(width=None if sys.stdout.isatty() else 250)
 
 F = TypeVar("F", bound=Callable[..., Any])
 

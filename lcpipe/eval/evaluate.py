@@ -95,11 +95,17 @@ def _run_of(step_dir: Path) -> Path | None:
 
 
 def read_agent_rows(dataset: Path) -> dict[str, np.ndarray]:
-    """All ``/agents`` rows of a dataset, with a ``shard`` column (episode ids are per shard)."""
+    """All ``/agents`` rows of a dataset, with a ``shard`` column (episode ids are per shard).
+
+    Episodes that a recovery left partial (rows lost in a damaged chunk) are left out: their
+    durations and returns would be wrong."""
     manifest = load_manifest(dataset)
     blocks = []
     for entry in manifest.shards:
         rows = read_shard(dataset / entry.file, ("/agents",)).columns["/agents"]
+        if entry.partial_episodes:
+            whole = ~np.isin(rows["episode_id"], entry.partial_episodes)
+            rows = {k: v[whole] for k, v in rows.items()}
         rows["shard"] = np.full(len(rows["episode_id"]), entry.shard_index, dtype=np.int64)
         blocks.append(rows)
     rows = concat_columns(blocks) if blocks else {}

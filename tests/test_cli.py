@@ -178,3 +178,15 @@ def test_config_show_prints_the_resolved_config():
         "config", "show", "--config", ROOT / "configs/paper.toml", "--set", "run.worlds=3"
     )
     assert result.exit_code == 0 and "worlds = 3" in result.output
+
+
+def test_all_checkpoints_of_a_run_give_a_learning_curve(trained, tmp_path):
+    _, run = trained
+    out = tmp_path / "curve"
+    result = invoke(
+        "evaluate", run, "--all-checkpoints", "--baselines", "", "--out", out, "--workers", 1,
+        "--config", ROOT / "configs/eval/paper.toml", *TINY_EVAL,
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    curve = (out / "learning_curve.md").read_text()
+    assert "run@20" in curve and "run@40" in curve

@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 
 from lcpipe.config import BehaviourConfig, ControllerConfig
+from lcpipe.sim.arrays import clamp
 
 
 class Policy(Protocol):
@@ -49,17 +50,17 @@ def cascade_yaw_accel(
     to the yaw-rate reference. (Its jerk is not fed forward: the quintic's jerk steps at both
     ends, and the yaw-rate loop follows well without it.)"""
     v = np.maximum(fields["speed_mps"], 1.0)
-    v_lat = np.clip(lateral_speed_ref_mps, -cfg.lateral_speed_max_mps, cfg.lateral_speed_max_mps)
-    heading_ref = np.arcsin(np.clip(v_lat / v, -0.5, 0.5))
+    v_lat = clamp(lateral_speed_ref_mps, -cfg.lateral_speed_max_mps, cfg.lateral_speed_max_mps)
+    heading_ref = np.arcsin(clamp(v_lat / v, -0.5, 0.5))
     rate_cap = cfg.lateral_accel_max_mps2 / v
-    correction = np.clip(
+    correction = clamp(
         lateral_accel_ff_mps2 / v + cfg.heading_gain_per_s * (heading_ref - fields["heading_rad"]),
         -rate_cap,
         rate_cap,
     )
     yaw_rate_ref = fields["curvature_1pm"] * v + correction
     accel = cfg.yaw_rate_gain_per_s * (yaw_rate_ref - fields["yaw_rate_radps"])
-    return np.clip(accel, -yaw_accel_max_radps2, yaw_accel_max_radps2)
+    return clamp(accel, -yaw_accel_max_radps2, yaw_accel_max_radps2)
 
 
 class PDController:
@@ -84,7 +85,7 @@ def quintic_deviation(
     e_ref = e0·(1 − p(τ)), p(τ) = 10τ³ − 15τ⁴ + 6τ⁵, τ = clip(t/T, 0, 1): zero lateral velocity
     and acceleration at both ends (minimum jerk); the derivatives are zero after T.
     """
-    tau = np.clip(elapsed_s / duration_s, 0.0, 1.0)
+    tau = clamp(elapsed_s / duration_s, 0.0, 1.0)
     running = (elapsed_s < duration_s).astype(np.float64)
     p = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
     dp = 30.0 * tau**2 * (1.0 - tau) ** 2
@@ -149,7 +150,7 @@ class ExplorationPolicy:
             noise = self.std_radps2 * eps
         else:
             noise = self._ou_step(np.asarray(fields["episode_id"], dtype=np.int64), eps)
-        return np.clip(action + noise, -self.yaw_accel_max_radps2, self.yaw_accel_max_radps2)
+        return clamp(action + noise, -self.yaw_accel_max_radps2, self.yaw_accel_max_radps2)
 
     def _ou_step(self, episode_id: np.ndarray, eps: np.ndarray) -> np.ndarray:
         """Advance each episode's noise state (a new episode starts at 0); keep only these."""

@@ -12,14 +12,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lcpipe.sim.arrays import clamp
+
 
 def footprint_lanes(
     d_m: np.ndarray, lane_width_m: float, vehicle_width_m: float, n_lanes: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The lowest and highest lane a footprint of the given width touches (heading ignored)."""
     half = 0.5 * vehicle_width_m
-    lo = np.clip(np.floor((d_m - half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
-    hi = np.clip(np.floor((d_m + half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
+    lo = clamp(np.floor((d_m - half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
+    hi = clamp(np.floor((d_m + half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
     return lo, hi
 
 
@@ -82,7 +84,7 @@ class LaneIndex:
         else:
             j = np.searchsorted(self.keys, keys, side="left") - 1
         valid = (j >= 0) & (j < len(self.keys))
-        jc = np.clip(j, 0, max(len(self.keys) - 1, 0))
+        jc = clamp(j, 0, max(len(self.keys) - 1, 0))
         if len(self.keys):
             valid &= np.floor(self.keys[jc] / self.span_m).astype(np.int64) == group
         out = np.full(len(keys), -1, dtype=np.int64)

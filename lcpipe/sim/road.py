@@ -12,6 +12,7 @@ import numpy as np
 
 from lcpipe.config import RoadConfig
 from lcpipe.errors import ConfigError
+from lcpipe.sim.arrays import clamp
 
 _GRID_STEP_M = 0.25
 
@@ -43,7 +44,7 @@ class Road:
     def lane_of(self, d_m: np.ndarray) -> np.ndarray:
         """Lane whose area contains the lateral offset d (clipped to the road)."""
         lane = np.floor(np.asarray(d_m) / self.lane_width_m).astype(np.int64)
-        return np.clip(lane, 0, self.n_lanes - 1)
+        return clamp(lane, 0, self.n_lanes - 1)
 
     def curvature_1pm(self, s_m: np.ndarray) -> np.ndarray:
         """Road curvature κ(s) [1/m]; positive turns left."""

@@ -27,6 +27,7 @@ import lcpipe
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.dataset import add_shard, create_dataset
+from lcpipe.data.foxglove import SceneOptions
 from lcpipe.data.writer import ShardWriter
 from lcpipe.errors import DatasetError
 from lcpipe.sim.controllers import Policy, make_policy
@@ -143,7 +144,14 @@ def run_shard(task: ShardTask, progress: Callable[[int, int, int], None] | None 
     if task.lane_changes is not None:
         steps = 10**9
     counts = ShardCounts()
-    with ShardWriter(task.path, shard_metadata(task), foxglove=task.foxglove) as writer:
+    scene = None
+    if task.foxglove:  # vehicles drawn at their configured size, lane lines from the road
+        scene = SceneOptions(
+            vehicle_length_m=cfg.traffic.vehicle_length_m,
+            vehicle_width_m=cfg.traffic.vehicle_width_m,
+            lane_lines=sim.road.lane_lines_world(),
+        )
+    with ShardWriter(task.path, shard_metadata(task), foxglove=scene) as writer:
         for i in range(steps):
             quota_met = (
                 task.lane_changes is not None and counts.lane_changes_total >= task.lane_changes

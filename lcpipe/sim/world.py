@@ -32,6 +32,7 @@ import numpy as np
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.schemas import AgentKind, EventKind, LaneChangeStatus
 from lcpipe.hashing import hash_uniform
+from lcpipe.sim.arrays import clamp
 from lcpipe.sim.controllers import Policy
 from lcpipe.sim.decision import issue_commands
 from lcpipe.sim.gap import gap_acceptable, gap_params
@@ -167,7 +168,7 @@ class Simulator:
         fields = self._agent_fields(agents, accel)
         yaw_accel = np.zeros(len(agents))
         if len(agents):
-            yaw_accel = np.clip(
+            yaw_accel = clamp(
                 np.asarray(self.policy.act(fields), dtype=np.float64),
                 -lc.yaw_accel_max_radps2,
                 lc.yaw_accel_max_radps2,

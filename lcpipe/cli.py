@@ -296,7 +296,7 @@ def _policy_factory(policy: str) -> Any:
         return baseline_policy
     from lcpipe.rl.policy import checkpoint_policy_factory
 
-    return checkpoint_policy_factory(Path(policy))
+    return checkpoint_policy_factory(Path(policy), noise=True)  # --explore-noise applies
 
 
 def _progress() -> Progress:

@@ -14,6 +14,7 @@ from .dataset import (
     verify_dataset,
 )
 from .encode import decode_column, encode_step
+from .foxglove import SceneOptions
 from .reader import ShardData, read_shard
 from .schemas import (
     AGENTS,
@@ -48,6 +49,7 @@ __all__ = [
     "LaneChangeStatus",
     "Manifest",
     "MessageSpec",
+    "SceneOptions",
     "ShardData",
     "ShardEntry",
     "ShardWriter",

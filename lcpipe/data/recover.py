@@ -9,8 +9,8 @@ Like ``mcap recover``, but episode-aware and recorded in the dataset:
 2. A new file is written with the stock MCAP writer: the same header, schemas (regenerated from
    the format's own tables: the originals may have been in a lost chunk), channel ids, the
    original ``lcpipe.shard`` metadata record, then one chunk per intact original chunk, in the
-   original order (so the chunk groups — ``/traffic``; ``/agents`` with ``/events``; ``/scene`` —
-   stay as they were), then a ``lcpipe.shard_summary`` with ``complete=false``,
+   original order (so the chunk groups — ``/traffic``; ``/agents`` with ``/events``; ``/scene``
+   with ``/road`` — stay as they were), then a ``lcpipe.shard_summary`` with ``complete=false``,
    ``recovered=true``, the counts of what was kept, ``partial_episodes`` (comma-separated ids of
    episodes that lost rows: no final row, or a gap in ``step_index``), what was lost where it is
    known, and a summary section and footer. It is written beside the damaged file and renamed
@@ -53,6 +53,7 @@ from .dataset import (
     with_shards,
 )
 from .episodes import episode_table, lane_change_counts
+from .foxglove import SCENE_SCHEMA_NAME, scene_schema_data
 from .reader import (
     _MESSAGE_HEADER,
     _RECORD_HEADER,
@@ -67,6 +68,7 @@ from .reader import (
 from .schemas import MESSAGES, TOPICS, schema_data
 from .writer import (
     CHANNEL_IDS,
+    ROAD_TOPIC,
     SCENE_TOPIC,
     SHARD_METADATA,
     SUMMARY_METADATA,
@@ -90,9 +92,11 @@ class Salvage:
     bad_chunks: int
     bytes_unreadable: int
     notes: list[str]
+    channel_topics: set[str] = dataclasses.field(default_factory=set)  # of the channel records
 
     def summary_topics(self) -> set[str]:
-        """Topics the file's own summary counts messages of (``/scene`` of a foxglove shard)."""
+        """Topics the file's own summary counts messages of (``/scene``, ``/road`` of a foxglove
+        shard)."""
         if self.summary is None:
             return set()
         return {t for t in CHANNEL_IDS if f"messages_{topic_key(t)}" in self.summary}
@@ -160,6 +164,7 @@ def salvage(path: str | os.PathLike[str]) -> Salvage:
         bad_chunks=scan.bad_chunks,
         bytes_unreadable=scan.unreadable,
         notes=scan.notes,
+        channel_topics={topic for _, topic in scan.channels.values()},
     )
 
 
@@ -255,9 +260,17 @@ def rewrite(
     episodes = episode_table(agents, float(scan.metadata.get("dt_s", "0.1")))
     partial = [int(i) for i in episodes["episode_id"][episodes["partial"]]]
     kept_messages = {t: len(times[t]) for t in TOPICS}
-    has_scene = bool(times[SCENE_TOPIC]) or SCENE_TOPIC in scan.summary_topics()
+    # a foxglove shard: its channel records, summary or messages say so. /road comes with
+    # /scene, except in a shard written before /road existed (no /road channel or summary count)
+    known = scan.channel_topics | scan.summary_topics()
+    has_scene = bool(times[SCENE_TOPIC] or times[ROAD_TOPIC]) or SCENE_TOPIC in known
+    has_road = bool(times[ROAD_TOPIC]) or ROAD_TOPIC in known
+    if has_scene and not known:  # channel records and summary both lost: assume the writer's
+        has_road = True
     if has_scene:
         kept_messages[SCENE_TOPIC] = len(times[SCENE_TOPIC])
+    if has_road:
+        kept_messages[ROAD_TOPIC] = len(times[ROAD_TOPIC])
     rows = {t: len(columns[t]["step"]) for t in TOPICS}
     if original is None and scan.summary is not None:
         original = {
@@ -288,6 +301,8 @@ def rewrite(
         summary[f"rows_{topic_key(topic)}"] = str(n)
     if has_scene:
         summary[f"rows_{topic_key(SCENE_TOPIC)}"] = str(rows["/traffic"])
+    if has_road:  # one entity per message
+        summary[f"rows_{topic_key(ROAD_TOPIC)}"] = str(kept_messages[ROAD_TOPIC])
     for topic, n in lost.items():
         if n is not None:
             summary[f"messages_lost_{topic_key(topic)}"] = str(n)
@@ -295,7 +310,8 @@ def rewrite(
         summary["episodes_lost"] = str(episodes_lost)
     tmp = out.with_name(out.name + ".recovering")
     try:
-        _write(tmp, scan, has_scene, dict(sorted(summary.items())))
+        foxglove = [t for t, on in ((SCENE_TOPIC, has_scene), (ROAD_TOPIC, has_road)) if on]
+        _write(tmp, scan, foxglove, dict(sorted(summary.items())))
         os.replace(tmp, out)
     finally:
         if tmp.exists():
@@ -334,7 +350,9 @@ def rewrite(
     return report, counts
 
 
-def _write(path: Path, scan: Salvage, has_scene: bool, summary: dict[str, str]) -> None:
+def _write(path: Path, scan: Salvage, foxglove: list[str], summary: dict[str, str]) -> None:
+    """Write the salvaged messages; ``foxglove``: the Foxglove topics to keep (``/scene``, then
+    ``/road``: a prefix of the writer's order, so the channel ids stay the writer's)."""
     assert scan.metadata is not None
     with open(path, "wb") as stream:
         writer = Writer(stream, chunk_size=1 << 30, compression=CompressionType.ZSTD)
@@ -346,17 +364,17 @@ def _write(path: Path, scan: Salvage, has_scene: bool, summary: dict[str, str]) 
             writer.register_channel(
                 topic=spec.topic, message_encoding="protobuf", schema_id=schema_id
             )
-        if has_scene:
-            from .foxglove import SCENE_SCHEMA_NAME, scene_schema_data
-
+        if foxglove:
             schema_id = writer.register_schema(
                 name=SCENE_SCHEMA_NAME, encoding="protobuf", data=scene_schema_data()
             )
-            writer.register_channel(
-                topic=SCENE_TOPIC, message_encoding="protobuf", schema_id=schema_id
-            )
+            for topic in foxglove:
+                channel_id = writer.register_channel(
+                    topic=topic, message_encoding="protobuf", schema_id=schema_id
+                )
+                assert channel_id == CHANNEL_IDS[topic]
         writer.add_metadata(SHARD_METADATA, dict(sorted(scan.metadata.items())))
-        known = set(CHANNEL_IDS.values()) if has_scene else {CHANNEL_IDS[t] for t in TOPICS}
+        known = {CHANNEL_IDS[t] for t in (*TOPICS, *foxglove)}
         for messages in scan.chunks:
             for channel_id, log_time, publish_time, data in messages:
                 if channel_id in known:

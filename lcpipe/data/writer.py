@@ -8,9 +8,10 @@ statistics, summary with repeated schemas and channels):
    hash, seed, shard index, behaviour policy, … — whatever the caller adds), written before any
    chunk so a truncated file still describes itself,
 3. chunks holding the step messages (the first one also the schema and channel records: channel
-   ids 1 ``/traffic``, 2 ``/agents``, 3 ``/events``, 4 ``/scene`` if enabled). Topics are grouped
-   into separate chunks — ``/traffic``; ``/agents`` with ``/events``; ``/scene`` — so a reader of
-   the agents decompresses no traffic. Steps are buffered until one group holds ``chunk_size``
+   ids 1 ``/traffic``, 2 ``/agents``, 3 ``/events``, and if enabled 4 ``/scene`` and 5 ``/road``,
+   whose one message comes at the first step). Topics are grouped into separate chunks —
+   ``/traffic``; ``/agents`` with ``/events``; ``/scene`` with ``/road`` — so a reader of the
+   agents decompresses no traffic. Steps are buffered until one group holds ``chunk_size``
    bytes, then every group is written as its own chunk(s) covering the same steps: a killed
    writer loses at most the steps of that buffer, on every topic alike. (Chunks of different
    groups overlap in time; MCAP readers merge them by the message index.)
@@ -38,18 +39,31 @@ from mcap.writer import CompressionType, Writer
 import lcpipe
 
 from .encode import coerce_columns, encode_coerced
+from .foxglove import SCENE_SCHEMA_NAME, SceneEncoder, SceneOptions, scene_schema_data
 from .schemas import FORMAT_VERSION, MESSAGES, TOPICS, schema_data
 
 SHARD_METADATA = "lcpipe.shard"
 SUMMARY_METADATA = "lcpipe.shard_summary"
 SCENE_TOPIC = "/scene"
+#: One ``foxglove.SceneUpdate`` of the lane lines, at the first step (not a step topic).
+ROAD_TOPIC = "/road"
+#: The optional Foxglove topics, in registration order.
+FOXGLOVE_TOPICS = (SCENE_TOPIC, ROAD_TOPIC)
 #: Channel ids by topic: the writer registers channels in this order, and a reader recovering a
 #: shard whose first chunk (holding the channel records) is lost falls back on it.
-CHANNEL_IDS: dict[str, int] = {**{m.topic: i + 1 for i, m in enumerate(MESSAGES)}, SCENE_TOPIC: 4}
+CHANNEL_IDS: dict[str, int] = {
+    **{m.topic: i + 1 for i, m in enumerate(MESSAGES)},
+    SCENE_TOPIC: 4,
+    ROAD_TOPIC: 5,
+}
 
 
 #: Topics sharing chunks. Each group gets chunks of its own.
-CHUNK_GROUPS: tuple[tuple[str, ...], ...] = (("/traffic",), ("/agents", "/events"), (SCENE_TOPIC,))
+CHUNK_GROUPS: tuple[tuple[str, ...], ...] = (
+    ("/traffic",),
+    ("/agents", "/events"),
+    FOXGLOVE_TOPICS,
+)
 
 
 def topic_key(topic: str) -> str:
@@ -72,8 +86,10 @@ class ShardWriter:
 
     ``metadata`` goes into the ``lcpipe.shard`` record (string values only; keys sorted so the
     bytes do not depend on insertion order). ``format_version`` and ``lcpipe_version`` are filled
-    in when absent. ``foxglove=True`` adds a ``/scene`` topic of ``foxglove.SceneUpdate`` (a cube
-    per vehicle from ``/traffic``; ~µs per vehicle, so leave it off for bulk data collection).
+    in when absent. ``foxglove`` (a :class:`~lcpipe.data.foxglove.SceneOptions`, or ``True`` for
+    its defaults) adds two ``foxglove.SceneUpdate`` topics: ``/scene``, a cube per vehicle from
+    ``/traffic`` at every step (~µs per vehicle, so leave it off for bulk data collection), and
+    ``/road``, one message of the lane lines at the first step.
     """
 
     def __init__(
@@ -82,7 +98,7 @@ class ShardWriter:
         metadata: Mapping[str, str],
         chunk_size: int = 1 << 20,
         *,
-        foxglove: bool = False,
+        foxglove: SceneOptions | bool | None = None,
     ) -> None:
         self.path = Path(path)
         meta = dict(metadata)
@@ -100,16 +116,21 @@ class ShardWriter:
             )
         self.metadata: dict[str, str] = dict(sorted(meta.items()))
         self.chunk_size = int(chunk_size)
-        self.foxglove = foxglove
+        if foxglove is True:
+            foxglove = SceneOptions()
+        self.scene_options: SceneOptions | None = foxglove or None
+        self.foxglove = self.scene_options is not None
         self.steps = 0
         self.messages: dict[str, int] = {m.topic: 0 for m in MESSAGES}
         self.rows: dict[str, int] = {m.topic: 0 for m in MESSAGES}
         self.episodes = 0
         self.episodes_finished = 0
-        if foxglove:
-            self.messages[SCENE_TOPIC] = 0
-            self.rows[SCENE_TOPIC] = 0
-        self._groups: tuple[tuple[str, ...], ...] = CHUNK_GROUPS if foxglove else CHUNK_GROUPS[:2]
+        if self.foxglove:
+            for topic in FOXGLOVE_TOPICS:
+                self.messages[topic] = 0
+                self.rows[topic] = 0
+        groups = CHUNK_GROUPS if self.foxglove else CHUNK_GROUPS[:2]
+        self._groups: tuple[tuple[str, ...], ...] = groups
         self._group_of = {t: g for g, topics in enumerate(self._groups) for t in topics}
         # per chunk group: (channel id, log time, data, topic, rows, episodes started, finished)
         self._pending: list[collections.deque[tuple[int, int, bytes, str, int, int, int]]] = [
@@ -120,7 +141,7 @@ class ShardWriter:
         self._stream: Any = None
         self._channels: dict[str, int] = {}
         self._last_log_time = -1
-        self._scene: Any = None
+        self._scene: SceneEncoder | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
 
@@ -138,16 +159,15 @@ class ShardWriter:
             self._channels[spec.topic] = writer.register_channel(
                 topic=spec.topic, message_encoding="protobuf", schema_id=schema_id
             )
-        if self.foxglove:
-            from .foxglove import SCENE_SCHEMA_NAME, SceneEncoder, scene_schema_data
-
+        if self.scene_options is not None:
             schema_id = writer.register_schema(
                 name=SCENE_SCHEMA_NAME, encoding="protobuf", data=scene_schema_data()
             )
-            self._channels[SCENE_TOPIC] = writer.register_channel(
-                topic=SCENE_TOPIC, message_encoding="protobuf", schema_id=schema_id
-            )
-            self._scene = SceneEncoder()
+            for topic in FOXGLOVE_TOPICS:  # one schema for both
+                self._channels[topic] = writer.register_channel(
+                    topic=topic, message_encoding="protobuf", schema_id=schema_id
+                )
+            self._scene = SceneEncoder(self.scene_options)
         assert all(self._channels[t] == CHANNEL_IDS[t] for t in self._channels)
         writer.add_metadata(SHARD_METADATA, self.metadata)
         self._writer = writer
@@ -186,7 +206,8 @@ class ShardWriter:
 
     def summary(self, complete: bool) -> dict[str, str]:
         """The ``lcpipe.shard_summary`` record of what has been handed to the MCAP writer
-        (``steps``: steps whose message is written on every step topic)."""
+        (``steps``: steps whose message is written on every step topic; ``/scene`` and ``/road``
+        count entities as rows)."""
         steps = min(self.messages[m.topic] for m in MESSAGES)
         out = {"complete": "true" if complete else "false", "steps": str(steps)}
         out["episodes"] = str(self.episodes)
@@ -230,6 +251,8 @@ class ShardWriter:
             n, cols = coerce_columns(spec, arrays)
             encoded.append((spec.topic, n, cols, encode_coerced(spec, step, time_s, n, cols)))
         if self._scene is not None:
+            if self.steps == 0:
+                encoded.append((ROAD_TOPIC, 1, {}, self._scene.encode_road(log_time)))
             scene = self._scene.encode(log_time, encoded[0][2])
             encoded.append((SCENE_TOPIC, encoded[0][1], {}, scene))
         for topic, n, cols, data in encoded:
@@ -270,6 +293,9 @@ def _end_chunk(writer: Writer) -> None:
 
 __all__ = [
     "CHANNEL_IDS",
+    "CHUNK_GROUPS",
+    "FOXGLOVE_TOPICS",
+    "ROAD_TOPIC",
     "SCENE_TOPIC",
     "SHARD_METADATA",
     "SUMMARY_METADATA",

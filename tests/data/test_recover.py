@@ -7,17 +7,28 @@ import json
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
 from lcpipe.config import RewardConfig
-from lcpipe.data import TOPICS, ShardWriter, load_manifest, read_shard, verify_dataset
+from lcpipe.data import (
+    TOPICS,
+    SceneOptions,
+    ShardWriter,
+    load_manifest,
+    read_shard,
+    verify_dataset,
+)
 from lcpipe.data.dataset import sha256_file
 from lcpipe.data.episodes import episode_table
-from lcpipe.data.recover import recover
+from lcpipe.data.inspect import dataset_info
+from lcpipe.data.recover import recover, rewrite, salvage
 from lcpipe.data.transitions import load_transitions
+from lcpipe.data.writer import CHANNEL_IDS
 from lcpipe.errors import DataFormatError, DatasetError
+from tests.conftest import TINY, make_scenario
 
 from . import tiny
-from .conftest import make_steps, write_steps
+from .conftest import make_steps, shard_metadata, write_steps
 from .test_reader import _expected_from_layout, assert_columns_equal, chunk_layout
 
 
@@ -189,3 +200,79 @@ def test_recover_one_shard_of_a_dataset(chunky, tmp_path):
         recover(leftover)
     with pytest.raises(DatasetError, match="recovered in place"):
         recover(shard, out=tmp_path / "x.mcap")
+
+
+def _stock_decoded(path) -> dict[str, list]:
+    """Every message decoded by the stock reader, by topic (channel ids checked)."""
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        assert all(CHANNEL_IDS[c.topic] == c.id for c in summary.channels.values())
+        out: dict[str, list] = {c.topic: [] for c in summary.channels.values()}
+        for _, channel, _, proto in reader.iter_decoded_messages():
+            out[channel.topic].append(proto)
+    return out
+
+
+def test_cut_foxglove_shards_keep_their_scene_and_road(tmp_path):
+    steps = make_steps(40)
+    lines = [(np.linspace(0.0, 500.0, 101), np.full(101, k * 3.75)) for k in range(3)]
+    path = tmp_path / "s.mcap"
+    with ShardWriter(path, shard_metadata(), 2048, foxglove=SceneOptions(lane_lines=lines)) as w:
+        for s in steps:
+            w.write_step(*s)
+    layout = chunk_layout(path)
+    road_end = next(e for _, e, c in layout if "/road" in c)
+    blob = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for offset in sorted({road_end - 1, road_end, *np.linspace(road_end, len(blob) - 1, 6)}):
+        offset = int(offset)
+        cut.write_bytes(blob[:offset])
+        out = tmp_path / "fixed.mcap"
+        (report,) = recover(cut, out=out)
+        kept_road = int(road_end <= offset)
+        scenes = sum(len(c.get("/scene", [])) for _, e, c in layout if e <= offset)
+        assert report.kept_messages["/road"] == kept_road, offset
+        assert report.kept_messages["/scene"] == scenes, offset
+        assert report.lost_messages["/road"] in (None, 1 - kept_road)  # None: summary cut
+        decoded = _stock_decoded(out)
+        assert set(decoded) == {*TOPICS, "/scene", "/road"}
+        assert len(decoded["/road"]) == kept_road and len(decoded["/scene"]) == scenes
+        if kept_road:
+            assert len(decoded["/road"][0].entities[0].lines) == 3
+        data = read_shard(out, topics=TOPICS)
+        assert data.summary is not None
+        assert data.summary["messages_road"] == data.summary["rows_road"] == str(kept_road)
+    # a shard written before /road existed (no /road channel, no summary count) gains none
+    scan = salvage(path)
+    assert scan.summary is not None
+    scan.summary = {k: v for k, v in scan.summary.items() if not k.endswith("_road")}
+    scan.chunks = [[m for m in c if m[0] != CHANNEL_IDS["/road"]] for c in scan.chunks]
+    scan.channel_topics.discard("/road")
+    report, _ = rewrite(scan, tmp_path / "old.mcap")
+    assert "/road" not in report.kept_messages and report.kept_messages["/scene"] == len(steps)
+    assert set(_stock_decoded(tmp_path / "old.mcap")) == {*TOPICS, "/scene"}
+
+
+def test_a_foxglove_dataset_verifies_inspects_and_recovers(tmp_path):
+    from lcpipe.sim.runner import simulate_dataset
+
+    folder = tmp_path / "fox"
+    simulate_dataset(
+        make_scenario(*TINY, "run.duration_s=5"), folder, shards=1, workers=1, foxglove=True
+    )
+    assert verify_dataset(folder) == []
+    info = dataset_info(folder)
+    assert info["steps"] == load_manifest(folder).shards[0].steps
+    entry = load_manifest(folder).shards[0]
+    assert set(entry.messages) == set(TOPICS)  # the manifest counts the step topics only
+    shard = folder / entry.file
+    blob = shard.read_bytes()
+    shard.write_bytes(blob[: len(blob) - 200])  # summary section and footer lost
+    assert verify_dataset(folder)
+    (report,) = recover(folder)
+    assert report.kept_messages["/road"] == 1 and report.kept_messages["/scene"] == entry.steps
+    assert verify_dataset(folder) == []
+    decoded = _stock_decoded(shard)
+    assert len(decoded["/road"]) == 1 and len(decoded["/scene"]) == entry.steps

@@ -7,8 +7,8 @@ import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from lcpipe.data import TOPICS, ShardWriter, read_shard
-from lcpipe.data.writer import CHANNEL_IDS, incomplete_path, temp_path
+from lcpipe.data import TOPICS, SceneOptions, ShardWriter, read_shard
+from lcpipe.data.writer import CHANNEL_IDS, CHUNK_GROUPS, incomplete_path, temp_path
 
 from .conftest import make_steps, shard_metadata, write_steps
 
@@ -148,5 +148,79 @@ def test_foxglove_scene_topic(tmp_path, steps):
             assert pose.position.y == float(traffic["y_m"][i])
             yaw = 2 * np.arctan2(pose.orientation.z, pose.orientation.w)
             assert np.isclose(np.angle(np.exp(1j * (yaw - traffic["yaw_rad"][i]))), 0, atol=1e-9)
-    data = read_shard(path, topics=TOPICS)  # the scene topic does not disturb the reader
+            size = e.cubes[0].size
+            assert (size.x, size.y, size.z) == (4.5, 1.8, 1.5)  # foxglove=True: the defaults
+            assert pose.position.z == 0.75
+    data = read_shard(path, topics=TOPICS)  # the scene topics do not disturb the reader
     assert data.complete and data.messages_read == {t: len(steps) for t in TOPICS}
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics  # type: ignore[union-attr]
+    assert stats is not None
+    assert stats.channel_message_counts == {1: len(steps), 2: len(steps), 3: len(steps)} | {
+        4: len(steps),
+        5: 1,  # /road: one message
+    }
+    assert data.summary is not None
+    assert data.summary["steps"] == data.summary["messages_scene"] == str(len(steps))
+    assert data.summary["messages_road"] == data.summary["rows_road"] == "1"
+
+
+def _decoded(path, topic):
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        assert summary is not None
+        channels = {c.topic: c.id for c in summary.channels.values()}
+        return channels, list(reader.iter_decoded_messages(topics=[topic]))
+
+
+def test_foxglove_road_topic_and_vehicle_size(tmp_path, steps):
+    lines = [(np.linspace(0.0, 200.0, 41), np.full(41, k * 3.5)) for k in range(4)]
+    options = SceneOptions(vehicle_length_m=6.2, vehicle_width_m=2.3, lane_lines=lines)
+    path = tmp_path / "scene.mcap"
+    with ShardWriter(path, shard_metadata(), chunk_size=4096, foxglove=options) as w:
+        for s in steps:
+            w.write_step(*s)
+    channels, road = _decoded(path, "/road")
+    assert channels == {**{t: CHANNEL_IDS[t] for t in TOPICS}, "/scene": 4, "/road": 5}
+    assert CHUNK_GROUPS[-1] == ("/scene", "/road")
+    ((schema, _, message, update),) = road  # one message, at the first step
+    assert schema.name == "foxglove.SceneUpdate"
+    assert message.log_time == round(steps[0][1] * 1e9) and not update.deletions
+    (entity,) = update.entities
+    assert (entity.id, entity.frame_id) == ("road", "world")
+    assert entity.HasField("lifetime") and entity.lifetime.ToNanoseconds() == 0  # forever
+    assert not entity.cubes and len(entity.lines) == 4
+    for k, (line, (x, y)) in enumerate(zip(entity.lines, lines, strict=True)):
+        assert line.type == 0  # LINE_STRIP
+        assert not line.scale_invariant and not line.colors and not line.indices
+        assert (line.pose.orientation.w, line.pose.position.x) == (1.0, 0.0)
+        assert [p.x for p in line.points] == x.tolist()
+        assert [p.y for p in line.points] == y.tolist()
+        assert all(p.z == 0.0 for p in line.points)
+        edge = k in (0, 3)
+        assert line.thickness == (0.25 if edge else 0.12)
+        assert (line.color.r, line.color.a) == ((1.0, 1.0) if edge else (0.6, 1.0))
+    _, scene = _decoded(path, "/scene")
+    assert len(scene) == len(steps)
+    cubes = [c for *_, u in scene for e in u.entities for c in e.cubes]
+    assert len(cubes) == sum(len(s[2]["x_m"]) for s in steps) > 0
+    assert {(c.size.x, c.size.y, c.size.z) for c in cubes} == {(6.2, 2.3, 1.5)}
+    assert {c.pose.position.z for c in cubes} == {0.75}
+    # deterministic bytes; a writer without steps writes no road message
+    again = tmp_path / "again.mcap"
+    with ShardWriter(again, shard_metadata(), chunk_size=4096, foxglove=options) as w:
+        for s in steps:
+            w.write_step(*s)
+    assert again.read_bytes() == path.read_bytes()
+    with ShardWriter(tmp_path / "empty.mcap", shard_metadata(), foxglove=options):
+        pass
+    assert _decoded(tmp_path / "empty.mcap", "/road")[1] == []
+
+
+def test_scene_options_are_checked():
+    with pytest.raises(ValueError, match="vehicle_width_m"):
+        SceneOptions(vehicle_width_m=0.0)
+    with pytest.raises(ValueError, match=r"lane_lines\[1\]"):
+        SceneOptions(lane_lines=[(np.zeros(3), np.zeros(3)), (np.zeros(3), np.zeros(2))])
+    assert SceneOptions().vehicle_size_m == (4.5, 1.8, 1.5)

@@ -94,3 +94,66 @@ def test_interrupted_run_leaves_only_valid_files_under_final_names(tmp_path):
     assert summary is not None and summary.statistics.message_count > 0
     data = read_shard(incomplete, ("/agents",))
     assert not data.complete and data.summary["complete"] == "false"
+
+
+def _foxglove(path):
+    """(channel ids by topic, the decoded /road messages, the decoded first /scene message)."""
+    from mcap_protobuf.decoder import DecoderFactory
+
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        channels = {c.topic: c.id for c in summary.channels.values()}
+        road = [m[3] for m in reader.iter_decoded_messages(topics=["/road"])]
+        scene = next(m[3] for m in reader.iter_decoded_messages(topics=["/scene"]))
+    return channels, road, scene
+
+
+def test_foxglove_shard_draws_the_configured_road_and_vehicles(tmp_path):
+    sizes = ("traffic.vehicle_length_m=6.5", "traffic.vehicle_width_m=2.2")
+    cfg = make_scenario(*TINY, "road.n_lanes=4", "road.lane_width_m=3.5", *sizes)
+    path = tmp_path / "fox.mcap"
+    counts = run_shard(ShardTask(cfg, 4, 1, path, "pd", foxglove=True))
+    channels, road, scene = _foxglove(path)
+    assert channels == {"/traffic": 1, "/agents": 2, "/events": 3, "/scene": 4, "/road": 5}
+    ((entity,),) = (u.entities for u in road)
+    assert entity.id == "road" and entity.lifetime.ToNanoseconds() == 0
+    assert len(entity.lines) == 4 + 1  # n_lanes + 1: two edges, three boundaries
+    for k, line in enumerate(entity.lines):
+        xs = np.array([p.x for p in line.points])
+        ys = np.array([p.y for p in line.points])
+        np.testing.assert_array_equal(ys, k * 3.5)  # straight road: y = k · lane width
+        assert xs[0] == 0.0 and xs[-1] >= cfg.road.length_m and np.all(np.diff(xs) > 0)
+        assert all(p.z == 0.0 for p in line.points)
+    assert entity.lines[0].thickness > entity.lines[1].thickness == entity.lines[3].thickness
+    assert entity.lines[4].thickness == entity.lines[0].thickness  # both edges alike
+    sizes = {(c.size.x, c.size.y) for e in scene.entities for c in e.cubes}
+    assert sizes == {(6.5, 2.2)} and len(scene.entities) > 0
+    data = read_shard(path, ("/traffic", "/agents", "/events"))
+    assert data.complete and data.messages_read["/traffic"] == counts["steps"]
+    assert data.summary["messages_scene"] == str(counts["steps"])
+    assert data.summary["messages_road"] == "1"
+    # byte-identical on a re-run
+    again = tmp_path / "again.mcap"
+    run_shard(ShardTask(cfg, 4, 1, again, "pd", foxglove=True))
+    assert again.read_bytes() == path.read_bytes()
+
+
+def test_foxglove_lane_lines_follow_a_curved_road(tmp_path):
+    radius, width = 400.0, 3.75
+    cfg = make_scenario(
+        *TINY, "run.duration_s=1", f"road.curves=[{{start_m=0, length_m=300, radius_m={radius}}}]"
+    )
+    path = tmp_path / "curve.mcap"
+    run_shard(ShardTask(cfg, 0, 0, path, "pd", foxglove=True))
+    _, (update,), _ = _foxglove(path)
+    lines = update.entities[0].lines
+    assert len(lines) == cfg.road.n_lanes + 1
+    for k, line in enumerate(lines):
+        xy = np.array([(p.x, p.y) for p in line.points])
+        # the first 300 m of arc: a left turn about (0, R); the line at offset d has radius R - d
+        s = np.arange(len(xy)) * 5.0
+        on_arc = xy[s <= 300.0]
+        r = np.hypot(on_arc[:, 0], on_arc[:, 1] - radius)
+        np.testing.assert_allclose(r, radius - k * width, atol=1e-3)
+        assert on_arc[-1, 1] > 100.0  # it really bends (about R·(1 - cos 0.75) ≈ 107 m)

@@ -19,11 +19,11 @@ and ``vehicle_width_m``, 1.5 m high) at (x_m, y_m, height / 2) yawed by yaw_rad,
 ``lc_status``.
 
 ``/road``: one message, at the first step's time: an entity ``road`` in frame ``world`` with
-lifetime 0 (shown until replaced; Foxglove re-delivers the last message of a topic after a seek,
-so it stays on screen), holding one ``LINE_STRIP`` per polyline of :attr:`SceneOptions.lane_lines`
-at z = 0 — the road's right edge, the lane boundaries, the left edge (``Road.lane_lines_world``):
-the edges solid white 0.25 m wide, the lane boundaries grey 0.12 m wide (widths in metres, not
-scale-invariant).
+lifetime 0 (shown until replaced; after a seek Foxglove backfills each topic's last message
+before the playhead, so it stays on screen), holding one ``LINE_STRIP`` per polyline of
+:attr:`SceneOptions.lane_lines` at z = 0 — the road's right edge, the lane boundaries, the left
+edge (``Road.lane_lines_world``): the edges solid white 0.25 m wide, the lane boundaries grey
+0.12 m wide (widths in metres, not scale-invariant), each with an explicit identity pose.
 
 The cube encoder is vectorized: entities whose ids have the same number of digits have the same
 byte layout, so each such group is one (rows × bytes) numpy table filled column-block by
@@ -77,7 +77,7 @@ class SceneOptions:
             object.__setattr__(self, name, value)
         lines = []
         for i, line in enumerate(self.lane_lines):
-            x, y = (np.asarray(v, dtype=np.float64) for v in line)
+            x, y = (np.ascontiguousarray(v, dtype="<f8") for v in line)
             if (
                 x.ndim != 1
                 or x.shape != y.shape

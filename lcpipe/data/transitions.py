@@ -61,8 +61,13 @@ def pair_transitions(
     successor yet (an episode cut by a truncated log, or still running in a live simulation)."""
     episode = np.asarray(rows["episode_id"], dtype=np.int64)
     step_index = np.asarray(rows["step_index"], dtype=np.int64)
-    order = np.lexsort((step_index, episode))
+    # Logged rows are in time order, so a stable sort by episode (a linear-time radix sort for
+    # integers) already orders each episode by step; other orders fall back to a full lexsort.
+    order = np.argsort(episode, kind="stable")
     ep, k = episode[order], step_index[order]
+    if np.any((ep[1:] == ep[:-1]) & (k[1:] <= k[:-1])):
+        order = np.lexsort((step_index, episode))
+        ep, k = episode[order], step_index[order]
     final = np.asarray(rows["final"], dtype=bool)[order]
     has_next = np.zeros(len(order), dtype=bool)
     has_next[:-1] = (ep[1:] == ep[:-1]) & (k[1:] == k[:-1] + 1)

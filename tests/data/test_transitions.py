@@ -115,3 +115,13 @@ def test_truncated_shard_is_read_up_to_its_complete_chunks(tiny_dataset, tmp_pat
     n_cut = sum(len(t["action"]) for t in loaded.values())
     assert 0 < n_cut < n_full
     assert report.cut_episodes > 0  # episodes running across the cut are reported
+
+
+def test_pairing_does_not_depend_on_row_order():
+    steps = in_memory_rows(1, 0)
+    rows = {k: np.concatenate([s[k] for s in steps]) for k in steps[0]}
+    shuffled = np.random.default_rng(0).permutation(len(rows["episode_id"]))
+    a, _ = pair_transitions(rows, "extended", RewardConfig())
+    b, _ = pair_transitions({k: v[shuffled] for k, v in rows.items()}, "extended", RewardConfig())
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], key)

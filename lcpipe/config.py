@@ -377,6 +377,17 @@ def to_dict(cfg: Any) -> dict[str, Any]:
     return convert(cfg)
 
 
+def flatten_dotted(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested tables → ``{"road.n_lanes": 3, ...}`` (lists stay values); for config diffs."""
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping):
+            out.update(flatten_dotted(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def to_toml(cfg: Any) -> str:
     """The resolved config as TOML text, loadable again with :func:`load`."""
     return tomli_w.dumps(to_dict(cfg))

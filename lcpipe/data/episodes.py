@@ -21,6 +21,40 @@ import numpy as np
 #: Outcome names, in the order tables list them.
 OUTCOMES: tuple[str, ...] = ("completed", "aborted", "truncated", "collided", "unfinished")
 
+
+def classify_outcomes(
+    collided: np.ndarray,
+    aborted: np.ndarray,
+    terminated: np.ndarray,
+    truncated: np.ndarray,
+    cut_by_log_end: np.ndarray | bool = False,
+) -> dict[str, np.ndarray]:
+    """Per-episode outcome from its flags (any row), by precedence collided > aborted > completed
+    > truncated > unfinished; a truncation ``cut_by_log_end`` is unfinished. Returns the
+    exclusive boolean masks ``collided``, ``aborted``, ``completed``, ``truncated`` and the
+    ``outcome`` names — the one rule every table of lcpipe uses."""
+    collided = np.asarray(collided, dtype=bool)
+    aborted = np.asarray(aborted, dtype=bool) & ~collided
+    completed = np.asarray(terminated, dtype=bool) & ~collided & ~aborted
+    truncated = np.asarray(truncated, dtype=bool) & ~collided & ~aborted & ~completed
+    truncated &= ~np.asarray(cut_by_log_end, dtype=bool)
+    outcome = np.full(len(collided), "unfinished", dtype="<U10")
+    for name, flag in (
+        ("truncated", truncated),
+        ("completed", completed),
+        ("aborted", aborted),
+        ("collided", collided),
+    ):
+        outcome[flag] = name
+    return {
+        "collided": collided,
+        "aborted": aborted,
+        "completed": completed,
+        "truncated": truncated,
+        "outcome": outcome,
+    }
+
+
 #: Columns of :func:`episode_table`, with their meaning (documented in ``datasets/README.md``).
 EPISODE_COLUMNS: dict[str, str] = {
     "episode_id": "episode id, unique within the shard (from 1)",
@@ -76,19 +110,11 @@ def episode_table(agents: Mapping[str, np.ndarray], dt_s: float = 0.1) -> dict[s
     partial = ~(contiguous & final[ends] & (n_final == 1))
     time_s = col("time_s").astype(np.float64)
 
-    collided = anyof("collided")
-    aborted = anyof("aborted") & ~collided
-    completed = anyof("terminated") & ~collided & ~aborted
-    truncated = anyof("truncated") & ~collided & ~aborted & ~completed
-    truncated &= time_s[ends] < time_s.max() - 0.5 * dt_s  # cut by the end of the log
-    outcome = np.full(len(starts), "unfinished", dtype=object)
-    for name, flag in (
-        ("truncated", truncated),
-        ("completed", completed),
-        ("aborted", aborted),
-        ("collided", collided),
-    ):
-        outcome[flag] = name
+    cut = time_s[ends] >= time_s.max() - 0.5 * dt_s  # truncated by the end of the log
+    flags = classify_outcomes(
+        anyof("collided"), anyof("aborted"), anyof("terminated"), anyof("truncated"), cut
+    )
+    outcome = flags["outcome"].astype(object)
     outcome[partial] = "unfinished"
     r_acce, r_rate, r_time = total("r_acce"), total("r_rate"), total("r_time")
     return {
@@ -155,6 +181,7 @@ def partial_episode_ids(agents: Mapping[str, np.ndarray]) -> list[int]:
 __all__ = [
     "EPISODE_COLUMNS",
     "OUTCOMES",
+    "classify_outcomes",
     "episode_table",
     "lane_change_counts",
     "partial_episode_ids",

@@ -27,11 +27,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from lcpipe.config import flatten_dotted
 from lcpipe.errors import DatasetError
 
 from .dataset import load_manifest
 from .episodes import EPISODE_COLUMNS, episode_table
-from .inspect import flatten
 from .reader import read_shard
 from .schemas import TOPICS, EventKind
 
@@ -124,7 +124,7 @@ def export_parquet(
     if existing and not overwrite:
         raise DatasetError(f"{existing[0]}: already exists; choose another --out or --overwrite")
     out.mkdir(parents=True, exist_ok=True)
-    dt = float(flatten(manifest.config).get("run.dt_s", 0.1))
+    dt = float(flatten_dotted(manifest.config).get("run.dt_s", 0.1))
     schemas = {t: _schema(t, manifest.dataset_id) for t in tables}
     tmp = {t: p.with_name(p.name + ".tmp") for t, p in files.items()}
     writers = {t: pq.ParquetWriter(tmp[t], schemas[t], compression=compression) for t in tables}

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from lcpipe.config import flatten_dotted
+
 from .dataset import Manifest, load_manifest
 from .episodes import OUTCOMES, episode_table, lane_change_counts
 from .merge import split_counts
@@ -47,25 +49,13 @@ KEY_VALUES: tuple[str, ...] = (
 )
 
 
-def flatten(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    """Nested config → ``{"road.n_lanes": 3, ...}`` (lists stay values)."""
-    out: dict[str, Any] = {}
-    for key, value in config.items():
-        dotted = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            out.update(flatten(value, dotted + "."))
-        else:
-            out[dotted] = value
-    return out
-
-
 _MISSING = "<absent>"
 
 
 def config_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, Any, Any]]:
     """(dotted key, value in a, value in b) of every key whose value differs, sorted by key;
     a key only one side has shows ``"<absent>"`` on the other."""
-    fa, fb = flatten(a), flatten(b)
+    fa, fb = flatten_dotted(a), flatten_dotted(b)
     return [
         (k, fa.get(k, _MISSING), fb.get(k, _MISSING))
         for k in sorted(set(fa) | set(fb))
@@ -75,7 +65,7 @@ def config_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> list[tuple[str, A
 
 def key_values(config: Mapping[str, Any]) -> dict[str, Any]:
     """The :data:`KEY_VALUES` of a config that it has."""
-    flat = flatten(config)
+    flat = flatten_dotted(config)
     return {k: flat[k] for k in KEY_VALUES if k in flat}
 
 
@@ -84,8 +74,8 @@ def dataset_info(path: str | os.PathLike[str], *, read_shards: bool = True) -> d
     folder = Path(path)
     m = load_manifest(folder)
     totals = m.totals()
-    dt = float(flatten(m.config).get("run.dt_s", 0.1))
-    worlds = int(flatten(m.config).get("run.worlds", 1))
+    dt = float(flatten_dotted(m.config).get("run.dt_s", 0.1))
+    worlds = int(flatten_dotted(m.config).get("run.worlds", 1))
     lane_changes = dict.fromkeys((*OUTCOMES, "partial"), 0)
     from_rows = 0
     vehicles: int | None = 0 if read_shards else None
@@ -188,4 +178,4 @@ def diff_info(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> dict[str,
     }
 
 
-__all__ = ["KEY_VALUES", "config_diff", "dataset_info", "diff_info", "flatten", "key_values"]
+__all__ = ["KEY_VALUES", "config_diff", "dataset_info", "diff_info", "key_values"]

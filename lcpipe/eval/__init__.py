@@ -6,9 +6,9 @@ intervals), :mod:`~lcpipe.eval.tables` (terminal, Markdown, CSV, Parquet),
 :mod:`~lcpipe.eval.synthetic` (agent rows of known lane changes for tests).
 """
 
+from lcpipe.data.episodes import OUTCOMES
 from lcpipe.eval.config import MetricsConfig
 from lcpipe.eval.metrics import (
-    OUTCOMES,
     concat_columns,
     episode_metrics,
     lateral_signals,

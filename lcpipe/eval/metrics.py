@@ -95,14 +95,12 @@ from typing import Any
 
 import numpy as np
 
+from lcpipe.data.episodes import classify_outcomes
 from lcpipe.errors import DataFormatError
 from lcpipe.eval.config import MetricsConfig
 
 #: Simulation step when it can be inferred neither from ``time_s`` nor from the caller [s].
 DEFAULT_DT_S = 0.1
-
-#: Episode outcomes, in the order of precedence used to classify an episode.
-OUTCOMES: tuple[str, ...] = ("collided", "aborted", "completed", "truncated", "unfinished")
 
 #: Agent-row columns the metrics need.
 REQUIRED_COLUMNS: tuple[str, ...] = (
@@ -394,10 +392,7 @@ def episode_metrics(
     out["n_steps"] = (eps.counts - n_final).astype(np.int64)
 
     # Outcome, by precedence: collided > aborted > completed > truncated > unfinished.
-    collided = eps.any(eps.sorted(columns["collided"]))
-    aborted = eps.any(eps.sorted(columns["aborted"])) & ~collided
-    completed = eps.any(eps.sorted(columns["terminated"])) & ~collided & ~aborted
-    truncated = eps.any(eps.sorted(columns["truncated"])) & ~collided & ~aborted & ~completed
+    cut = np.zeros(len(eps.starts), dtype=bool)
     if censor_log_end and "time_s" in columns:
         t_all = np.asarray(columns["time_s"], dtype=np.float64)
         t_last = eps.last(t_all)
@@ -408,15 +403,17 @@ def episode_metrics(
             episode_log_end = log_end[np.searchsorted(shards, eps.first(columns["shard"]))]
         else:
             episode_log_end = np.full(len(eps.starts), t_all.max())
-        truncated &= t_last < episode_log_end - 0.5 * dt
-    outcome = np.full(len(eps.starts), "unfinished", dtype="<U10")
-    for name, flag in (
-        ("truncated", truncated),
-        ("completed", completed),
-        ("aborted", aborted),
-        ("collided", collided),
-    ):
-        outcome[flag] = name
+        cut = t_last >= episode_log_end - 0.5 * dt
+    flags = classify_outcomes(
+        eps.any(eps.sorted(columns["collided"])),
+        eps.any(eps.sorted(columns["aborted"])),
+        eps.any(eps.sorted(columns["terminated"])),
+        eps.any(eps.sorted(columns["truncated"])),
+        cut,
+    )
+    outcome = flags["outcome"]
+    completed, collided = flags["completed"], flags["collided"]
+    aborted, truncated = flags["aborted"], flags["truncated"]
     out["outcome"] = outcome
     out["completed"], out["collided"] = completed, collided
     out["aborted"], out["truncated"] = aborted, truncated

@@ -36,7 +36,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor
 
 import lcpipe
-from lcpipe.config import parse, to_dict
+from lcpipe.config import flatten_dotted, parse, to_dict
 from lcpipe.errors import CheckpointError
 from lcpipe.observation import spec_fields
 from lcpipe.rl.config import RESUMABLE_KEYS, TrainConfig
@@ -184,7 +184,7 @@ def _check_observation(file: Path, spec: str, meta: Mapping[str, Any]) -> None:
 
 def check_resumable(ckpt: Checkpoint, cfg: TrainConfig) -> None:
     """Refuse to resume ``ckpt`` with a config that differs outside :data:`RESUMABLE_KEYS`."""
-    old, new = _flatten(to_dict(ckpt.config)), _flatten(to_dict(cfg))
+    old, new = flatten_dotted(to_dict(ckpt.config)), flatten_dotted(to_dict(cfg))
     diffs = [
         f"{k} ({old.get(k)!r} -> {new.get(k)!r})"
         for k in sorted(old.keys() | new.keys())
@@ -207,17 +207,6 @@ def train_state_part(ckpt: Checkpoint, prefix: str) -> dict[str, Tensor]:
 
 def _contiguous(tensors: Mapping[str, Tensor]) -> dict[str, Tensor]:
     return {k: v.detach().contiguous().clone() for k, v in tensors.items()}
-
-
-def _flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
 
 
 def _one_line(exc: BaseException) -> str:

@@ -27,6 +27,7 @@ import lcpipe
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.dataset import add_shard, create_dataset
+from lcpipe.data.episodes import OUTCOMES
 from lcpipe.data.foxglove import SceneOptions
 from lcpipe.data.writer import ShardWriter
 from lcpipe.errors import DatasetError
@@ -37,8 +38,6 @@ from lcpipe.sim.world import Simulator, StepRecord
 #: function or a functools.partial of one) so shards can run in worker processes.
 PolicyFactory = Callable[[ScenarioConfig, np.random.Generator], Policy]
 
-#: How a logged lane change ended; ``unfinished`` = still running when the shard's log ended.
-OUTCOMES = ("completed", "aborted", "truncated", "collided", "unfinished")
 PROGRESS_EVERY_STEPS = 50
 
 

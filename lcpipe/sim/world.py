@@ -621,5 +621,7 @@ def _action_rows(
 
 
 def _concat_rows(blocks: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    if len(blocks) == 1:  # most steps: no episode ended
+        return blocks[0]
     keys = blocks[-1].keys()
     return {k: np.concatenate([b[k] for b in blocks]) for k in keys}

@@ -95,10 +95,16 @@ def plot_training_curves(
     )
     for k, (name, label, colour) in enumerate(panels):
         ax = fig.add_subplot(grid[1 + k // 2, k % 2])
+        ax.set_title(label, fontsize=10)
+        if ep_step.size == 0:  # offline training: no lane changes happen while it learns
+            ax.text(0.5, 0.5, "no lane changes during training\n(offline run: see the "
+                    "evaluation)", ha="center", va="center", transform=ax.transAxes)  # fmt: skip
+            ax.set_xticks([])
+            ax.set_yticks([])
+            continue
         y = np.asarray(ep[name], dtype=np.float64)
         ax.plot(ep_step, y, ".", color=colour, alpha=0.2, ms=2.5)
         ax.plot(ep_step, moving_average(y, rw), color=colour, lw=1.8, label=f"mean of {rw}")
-        ax.set_title(label, fontsize=10)
         ax.set_xlabel("training step")
         ax.set_ylabel("return per episode")
         ax.legend(loc="lower right", fontsize=8)

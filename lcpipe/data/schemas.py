@@ -139,7 +139,7 @@ class EventKind(enum.IntEnum):
     ABORTED = 6  # gap closed during the manoeuvre; returning to lane_from
     COMPLETED = 7  # reached the target lane centre within the thresholds
     TRUNCATED = 8  # manoeuvre hit its time limit
-    COLLISION = 9  # footprints overlap with other_vehicle_id
+    COLLISION = 9  # footprints overlap with other_vehicle_id (0: the vehicle left the road)
     COMMAND_EXPIRED = 10  # no acceptable gap within the command's waiting time
 
 
@@ -237,7 +237,7 @@ EVENTS = MessageSpec(
         FieldSpec("vehicle_id", 4, "uint64", "vehicle the event is about"),
         FieldSpec("kind", 5, "uint32", "EventKind (1 ENTERED … 10 COMMAND_EXPIRED)"),
         FieldSpec("episode_id", 6, "uint64", "episode the event belongs to (0 = none)"),
-        FieldSpec("other_vehicle_id", 7, "uint64", "other vehicle of a COLLISION (0 = none)"),
+        FieldSpec("other_vehicle_id", 7, "uint64", "other vehicle of a COLLISION, 0 = road edge"),
         FieldSpec("lane_from", 8, "sint32", "lane before the event (origin lane)"),
         FieldSpec("lane_to", 9, "sint32", "lane after the event (target lane)"),
     ),

@@ -6,8 +6,9 @@ in and its outcome flags. A transition pairs an action row with the next row of 
 
     s  = observation(row k),  a = action(row k),  s′ = observation(row k+1),
     r  = −w_acce·|a| − w_rate·|ω(row k+1)| − w_time·|Δd_lat(row k+1)|      (paper eqs. 3–6)
-    terminated = row k+1 is final and the manoeuvre completed or collided,
-    truncated  = row k+1 is final and it was truncated (time limit, road end, log end) or aborted.
+    terminated = row k+1 is final and the manoeuvre completed,
+    truncated  = row k+1 is final and it was truncated (time limit, road end, log end, a crash)
+                 or aborted.
 
 The observation spec and the reward weights are the *training* config's, not the simulator's, so one
 dataset serves several specs and reward weightings; with the simulator's own weights the rewards

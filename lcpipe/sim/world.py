@@ -216,7 +216,9 @@ class Simulator:
     # -- C. collisions ------------------------------------------------------------------------
 
     def _detect_collisions(self, index: LaneIndex) -> np.ndarray:
-        """Footprint overlap of consecutive vehicles in a lane (Frenet rectangles)."""
+        """Footprint overlap of consecutive vehicles in a lane (Frenet rectangles), and road
+        departures: a vehicle whose centre is beyond a road edge has crashed (into the barrier;
+        its COLLISION event has other_vehicle_id 0)."""
         v = self.veh
         tr = self.cfg.traffic
         follower, leader = index.adjacent_pairs()
@@ -232,6 +234,10 @@ class Simulator:
         collided[leader] = True
         for me, other in ((follower, leader), (leader, follower)):
             self._events.add(EventKind.COLLISION, v, me, other_vehicle_id=v.vehicle_id[other])
+        road_width_m = self.road.n_lanes * self.road.lane_width_m
+        off_road = np.flatnonzero(((v.d_m < 0.0) | (v.d_m > road_width_m)) & ~collided)
+        self._events.add(EventKind.COLLISION, v, off_road)
+        collided[off_road] = True
         v.remove[collided] = 1
         return collided
 
@@ -285,7 +291,10 @@ class Simulator:
         rows["final"] = np.ones(len(which), dtype=bool)
         for flag in OUTCOME_FLAGS:
             rows[flag] = np.full(len(which), flag == outcome)
-        rows["terminated"] |= outcome == "collided"
+        # A crash interrupts the manoeuvre like a time limit does: with no crash penalty in the
+        # paper's reward, ending the costs there would make crashing look good to a learner,
+        # so the transition is truncated (bootstrapped), not terminated.
+        rows["truncated"] |= outcome == "collided"
         kind = {
             "collided": None,
             "terminated": EventKind.COMPLETED,

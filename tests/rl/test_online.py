@@ -24,24 +24,21 @@ class UniformRandom:
         return self.rng.uniform(-self.a_max, self.a_max, len(fields["speed_mps"]))
 
 
-def mean_episode_return(scenario, policy, seed=123, steps=1500):
-    """Mean R (paper eq. 6) of the lane changes that ended, driven by ``policy``."""
+def mean_step_reward(scenario, policy, seed=123, steps=1500):
+    """Mean per-step reward r_acce + r_rate + r_time (paper eqs. 3–5) of lane-changing agents
+    driven by ``policy``. (Per step, not per episode: a crash ends an episode early, so a policy
+    that crashes quickly — the random one drives off the road — has short, cheap episodes.)"""
     sim = Simulator(scenario, seed, policy)
     for _ in range(300):
         sim.step(commands=False)
-    sums, returns = {}, []
+    rewards = []
     for _ in range(steps):
         rows = sim.step().agents
-        for i, ep in enumerate(rows["episode_id"].tolist()):
-            if rows["kind"][i] != 0:
-                continue
-            if rows["final"][i]:
-                returns.append(sums.pop(ep, 0.0))
-            else:
-                r = rows["r_acce"][i] + rows["r_rate"][i] + rows["r_time"][i]
-                sums[ep] = sums.get(ep, 0.0) + r
-    assert len(returns) > 20
-    return float(np.mean(returns))
+        act = (rows["kind"] == 0) & ~rows["final"]
+        rewards.append((rows["r_acce"] + rows["r_rate"] + rows["r_time"])[act])
+    rewards = np.concatenate(rewards)
+    assert len(rewards) > 1000
+    return float(rewards.mean())
 
 
 def test_short_online_run_beats_a_random_policy_on_the_same_seeds(tmp_path):
@@ -66,6 +63,6 @@ def test_short_online_run_beats_a_random_policy_on_the_same_seeds(tmp_path):
     assert len(episodes) > 20
     learned = LearnedPolicy.from_checkpoint(tmp_path / "run")
     a_max = scenario.lane_change.yaw_accel_max_radps2
-    r_learned = mean_episode_return(scenario, learned)
-    r_random = mean_episode_return(scenario, UniformRandom(a_max, 0))
-    assert r_learned > r_random
+    r_learned = mean_step_reward(scenario, learned)
+    r_random = mean_step_reward(scenario, UniformRandom(a_max, 0))
+    assert r_learned > 0.5 * r_random  # less than half the random policy's cost per step

@@ -100,3 +100,23 @@ def test_pass_slower_commands_only_vehicles_behind_a_slower_leader(simulator):
     assert commanded == {2}
     ego = sim.veh.vehicle_id == 2
     assert sim.veh.target_lane[ego][0] == 1  # to the left lane, to pass
+
+
+class SteerRight:
+    name = "steer-right"
+
+    def act(self, fields):
+        return np.full(len(fields["speed_mps"]), -0.3)
+
+
+def test_leaving_the_road_is_a_collision_with_the_road_edge(simulator):
+    sim = simulator("road.length_m=5000")
+    sim.policy = SteerRight()
+    sim.add_vehicles([0], [0], [100.0], [30.0], [30.0])
+    sim.command(0, 1, 1)  # commanded left, steered right: off the road
+    events = []
+    for _ in range(100):
+        ev = sim.step(commands=False).events
+        events += list(zip(ev["kind"].tolist(), ev["other_vehicle_id"].tolist(), strict=True))
+    assert (EventKind.COLLISION, 0) in events
+    assert len(sim.veh) == 0  # removed after the crash

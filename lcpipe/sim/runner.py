@@ -27,7 +27,7 @@ import lcpipe
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.dataset import add_shard, create_dataset
-from lcpipe.data.episodes import OUTCOMES
+from lcpipe.data.episodes import OUTCOMES, classify_outcomes
 from lcpipe.data.foxglove import SceneOptions
 from lcpipe.data.writer import ShardWriter
 from lcpipe.errors import DatasetError
@@ -86,17 +86,15 @@ class ShardCounts:
         self.agent_rows += len(agents["final"])
         ended = agents["final"] & (agents["kind"] == 0)
         if ended.any():
-            collided = agents["collided"][ended]
-            completed = agents["terminated"][ended] & ~collided
-            truncated = agents["truncated"][ended]
-            for name, mask in (
-                ("completed", completed),
-                ("aborted", agents["aborted"][ended]),
-                ("truncated", truncated & (not last)),
-                ("collided", collided),
-                ("unfinished", truncated & last),
-            ):
-                self.lane_changes[name] += int(np.count_nonzero(mask))
+            flags = classify_outcomes(
+                agents["collided"][ended],
+                agents["aborted"][ended],
+                agents["terminated"][ended],
+                agents["truncated"][ended],
+                cut_by_log_end=last,
+            )
+            for name, n in zip(*np.unique(flags["outcome"], return_counts=True), strict=True):
+                self.lane_changes[str(name)] += int(n)
         self.returns += int(np.count_nonzero(agents["final"] & (agents["kind"] == 1)))
 
     @property

@@ -157,3 +157,24 @@ def test_foxglove_lane_lines_follow_a_curved_road(tmp_path):
         r = np.hypot(on_arc[:, 0], on_arc[:, 1] - radius)
         np.testing.assert_allclose(r, radius - k * width, atol=1e-3)
         assert on_arc[-1, 1] > 100.0  # it really bends (about R·(1 - cos 0.75) ≈ 107 m)
+
+
+def _steer_right(cfg, rng):
+    class SteerRight:
+        name = "steer-right"
+
+        def act(self, fields):
+            return np.full(len(fields["speed_mps"]), -0.2)
+
+    return SteerRight()
+
+
+@pytest.mark.parametrize("factory", [baseline_policy, _steer_right])
+def test_shard_counts_count_each_lane_change_once(tmp_path, factory):
+    cfg = make_scenario(*TINY)
+    counts = run_shard(ShardTask(cfg, 4, 1, tmp_path / "s.mcap", "x", factory))
+    rows = read_shard(tmp_path / "s.mcap", ("/agents",)).columns["/agents"]
+    finals = rows["final"] & (rows["kind"] == 0)
+    assert counts["lane_changes_total"] == int(np.count_nonzero(finals))
+    if factory is _steer_right:
+        assert counts["lane_changes"]["collided"] > 0  # driven off the road

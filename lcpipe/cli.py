@@ -140,7 +140,7 @@ def simulate(
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("shards", str(summary.shards))
-    table.add_row("simulated time (all worlds, per world)", f"{summary.simulated_time_s:,.1f} s")
+    table.add_row("simulated time per world, all shards", f"{summary.simulated_time_s:,.1f} s")
     table.add_row("worlds per shard", str(cfg.run.worlds))
     table.add_row("vehicle-steps", f"{summary.vehicle_steps:,}")
     for name, n in summary.lane_changes.items():

@@ -36,6 +36,7 @@ import numpy as np
 
 import lcpipe
 from lcpipe.errors import DataFormatError, DatasetError, LcpipeError
+from lcpipe.hashing import splitmix64
 
 from .reader import read_shard
 from .schemas import FORMAT_VERSION, TOPICS
@@ -52,22 +53,14 @@ SPLIT_RULE = "splitmix64(splitmix64(shard_index) ^ episode_id) / 2**64 < eval_fr
 # -----------------------------------------------------------------------------------------------
 
 
-def _splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser (Steele, Lea, Flood 2014) on a uint64 array, wrapping arithmetic."""
-    z = x + np.uint64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
-
-
 def is_eval_episode(
     shard_index: int, episode_ids: np.ndarray | int, eval_fraction: float
 ) -> np.ndarray:
     """Whether each episode of a shard is in the eval split (bool array, vectorized)."""
     ids = np.atleast_1d(np.asarray(episode_ids, dtype=np.uint64))
     with np.errstate(over="ignore"):
-        key = _splitmix64(np.asarray([shard_index], dtype=np.uint64)) ^ ids
-        u = (_splitmix64(key) >> np.uint64(11)).astype(np.float64) * 2.0**-53
+        key = splitmix64(np.asarray([shard_index], dtype=np.uint64)) ^ ids
+        u = (splitmix64(key) >> np.uint64(11)).astype(np.float64) * 2.0**-53
     return u < eval_fraction
 
 

@@ -1,5 +1,7 @@
 """Config: unknown keys, wrong types, out-of-range values and overrides give one-line errors."""
 
+from pathlib import Path
+
 import pytest
 
 from lcpipe import config
@@ -13,9 +15,7 @@ def write(tmp_path, text):
     return path
 
 
-def test_paper_config_matches_the_paper(repo_root=None):
-    from pathlib import Path
-
+def test_paper_config_matches_the_paper():
     cfg = config.load(ScenarioConfig, Path(__file__).parents[1] / "configs" / "paper.toml")
     assert (cfg.road.n_lanes, cfg.road.length_m, cfg.road.lane_width_m) == (3, 1000.0, 3.75)
     assert cfg.traffic.departure_interval_s == (5.0, 10.0)

@@ -177,7 +177,6 @@ class SimulationSummary:
     lane_changes: dict[str, int]
     bytes_written: int
     wall_s: float
-    incomplete: list[Path] = field(default_factory=list)
 
     @property
     def vehicle_steps_per_s(self) -> float:

@@ -63,8 +63,7 @@ class Vehicles:
         return self.floats.shape[1]
 
     def take(self, index: np.ndarray) -> Vehicles:
-        """A new state holding the vehicles selected by a boolean mask or an index array."""
-        index = np.flatnonzero(index) if index.dtype == np.bool_ else index
+        """A new state holding the vehicles at ``index`` (an integer index array)."""
         return Vehicles(np.take(self.floats, index, axis=1), np.take(self.ints, index, axis=1))
 
     def extend(self, other: Vehicles) -> Vehicles:

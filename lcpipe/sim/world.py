@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lcpipe.config import ScenarioConfig
-from lcpipe.data.schemas import AgentKind, EventKind, LaneChangeStatus
+from lcpipe.data.schemas import EVENTS, AgentKind, EventKind, LaneChangeStatus
 from lcpipe.hashing import hash_uniform
 from lcpipe.sim.arrays import clamp
 from lcpipe.sim.controllers import Policy
@@ -46,15 +46,6 @@ from lcpipe.sim.vehicles import Vehicles
 #: world's traffic depends on nothing outside it.
 STREAM_FIRST_DEPARTURE, STREAM_DEPARTURE, STREAM_COMMAND = 1, 2, 3
 
-EVENT_FIELDS = (
-    "world",
-    "vehicle_id",
-    "kind",
-    "episode_id",
-    "other_vehicle_id",
-    "lane_from",
-    "lane_to",
-)
 OUTCOME_FLAGS = ("terminated", "truncated", "aborted", "collided")
 
 
@@ -74,7 +65,8 @@ class _EventBuffer:
     blocks: list[dict[str, np.ndarray]] = field(default_factory=list)
 
     def add(self, kind: EventKind, veh: Vehicles, index: np.ndarray, **extra: np.ndarray) -> None:
-        n = len(index) if index.dtype != np.bool_ else int(index.sum())
+        """Queue one event of ``kind`` for each vehicle index in ``index``."""
+        n = len(index)
         if n == 0:
             return
         lane = veh.target_lane[index]
@@ -94,7 +86,7 @@ class _EventBuffer:
         blocks, self.blocks = self.blocks, []
         return {
             k: np.concatenate([b[k] for b in blocks]) if blocks else np.zeros(0, dtype=np.int64)
-            for k in EVENT_FIELDS
+            for k in EVENTS.column_names
         }
 
 

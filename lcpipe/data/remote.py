@@ -177,31 +177,37 @@ class TransferReport:
     up_to_date: bool = False
 
 
+def _copy_hashed(src: Any, out: Any, rel: str, progress: Progress | None) -> tuple[str, int]:
+    """Copy stream ``src`` to ``out`` block by block: (sha256 of what was copied, its size)."""
+    h = hashlib.sha256()
+    done = 0
+    while block := src.read(BLOCK):
+        h.update(block)
+        out.write(block)
+        done += len(block)
+        if progress is not None:
+            progress(rel, done)
+    return h.hexdigest(), done
+
+
 def _upload(src: Path, loc: Location, rel: str, sha256: str, progress: Progress | None) -> int:
     """Stream ``src`` to ``rel`` at ``loc``, hashing on the way; a mismatch removes the upload."""
     final = loc.path(rel)
     target = final + ".part" if loc.local else final  # an S3 object appears whole on close
     if loc.local:
         loc.fs.create_dir(final.rsplit("/", 1)[0], recursive=True)
-    h = hashlib.sha256()
-    done = 0
     try:
         with open(src, "rb") as f, loc.fs.open_output_stream(target) as out:
-            for block in iter(lambda: f.read(BLOCK), b""):
-                h.update(block)
-                out.write(block)
-                done += len(block)
-                if progress is not None:
-                    progress(rel, done)
+            digest, done = _copy_hashed(f, out, rel, progress)
     except OSError as exc:
         with contextlib.suppress(OSError):
             loc.fs.delete_file(target)
         raise DatasetError(f"{loc.name(rel)}: upload failed ({_short(exc)})") from None
-    if h.hexdigest() != sha256:
+    if digest != sha256:
         with contextlib.suppress(OSError):
             loc.fs.delete_file(target)
         raise DatasetError(
-            f"{src}: sha256 {h.hexdigest()} does not match its manifest's {sha256}; not pushing "
+            f"{src}: sha256 {digest} does not match its manifest's {sha256}; not pushing "
             "a damaged dataset (run `lcpipe dataset verify`)"
         )
     if loc.local:
@@ -262,23 +268,16 @@ def push(
 
 def _download(loc: Location, rel: str, dst: Path, sha256: str, progress: Progress | None) -> int:
     part = dst.with_name(dst.name + ".part")
-    h = hashlib.sha256()
-    done = 0
     try:
         with loc.fs.open_input_stream(loc.path(rel)) as src, open(part, "wb") as out:
-            while block := src.read(BLOCK):
-                h.update(block)
-                out.write(block)
-                done += len(block)
-                if progress is not None:
-                    progress(rel, done)
+            digest, done = _copy_hashed(src, out, rel, progress)
     except OSError as exc:
         part.unlink(missing_ok=True)
         raise DatasetError(f"{loc.name(rel)}: download failed ({_short(exc)})") from None
-    if h.hexdigest() != sha256:
+    if digest != sha256:
         part.unlink(missing_ok=True)
         raise DatasetError(
-            f"{loc.name(rel)}: sha256 {h.hexdigest()} does not match the manifest's {sha256}: "
+            f"{loc.name(rel)}: sha256 {digest} does not match the manifest's {sha256}: "
             "the stored copy is damaged (push the dataset again from a good copy)"
         )
     os.replace(part, dst)

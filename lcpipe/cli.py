@@ -130,7 +130,6 @@ def simulate(
             shards=shards,
             workers=workers,
             lane_changes=lane_changes,
-            policy_name=cfg.behaviour.policy,
             policy_factory=factory,
             foxglove=foxglove,
             overwrite=overwrite,

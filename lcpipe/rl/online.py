@@ -27,7 +27,7 @@ from lcpipe.rl.config import TrainConfig
 from lcpipe.rl.replay import ReplayBuffer
 from lcpipe.rl.source import EpisodeRecord, Policy
 from lcpipe.sim.runner import ShardCounts, ShardTask, shard_generators, shard_metadata
-from lcpipe.sim.world import Simulator
+from lcpipe.sim.world import Simulator, StepRecord
 
 DATASET_DIR = "dataset"
 
@@ -136,18 +136,27 @@ class OnlineSource:
     def _advance(self, buffer: ReplayBuffer | None = None, close: bool = False) -> list:
         """One logged simulator step: transitions into ``buffer``, finished lane changes out."""
         record = self.sim.step(close=close)
+        self._log(record, last=close)
+        transitions = self._pair(record.agents)
+        if buffer is not None and len(transitions["action"]):
+            buffer.extend(transitions)
+        return self._finished_episodes(record.agents)
+
+    def _log(self, record: StepRecord, last: bool) -> None:
+        """Write the step to the shard and count it for the manifest."""
         self.writer.write_step(
             record.step, record.time_s, record.traffic, record.agents, record.events
         )
-        self.counts.add_record(record, last=close)
-        rows = record.agents
+        self.counts.add_record(record, last=last)
+
+    def _pair(self, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Transitions completed by this step's agent rows; action rows still waiting for their
+        successor are kept for the next step."""
         if self._waiting is not None:
             rows = {k: np.concatenate([self._waiting[k], v]) for k, v in rows.items()}
         transitions, waiting = pair_transitions(rows, self.cfg.observation, self.cfg.reward)
         self._waiting = {k: v[waiting] for k, v in rows.items()}
-        if buffer is not None and len(transitions["action"]):
-            buffer.extend(transitions)
-        return self._finished_episodes(record.agents)
+        return transitions
 
     def _finished_episodes(self, rows: Mapping[str, np.ndarray]) -> list[EpisodeRecord]:
         """Per-episode sums of the reward components (paper eq. 6) of lane changes that ended."""

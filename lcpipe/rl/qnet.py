@@ -46,7 +46,7 @@ from lcpipe.rl.config import NetworkConfig
 
 #: Head order in the fused layers.
 HEADS: tuple[str, ...] = ("A", "C", "a_pre", "beta", "a_max")
-_A_MAX_FLOOR = 1e-3  # φ: a_max(s) >= φ · a_max_cfg
+A_MAX_FLOOR = 1e-3  # φ: a_max(s) >= φ · a_max_cfg
 _STD_FLOOR = 1e-6  # a field with a smaller std (a constant) is left unscaled
 
 _ACTIVATIONS = {"relu": F.relu, "tanh": torch.tanh, "elu": F.elu, "silu": F.silu}
@@ -77,13 +77,13 @@ class QNetwork(nn.Module):
         self.obs_dim = obs_dim
         self.cfg = cfg
         self.a_max_cfg = float(cfg.a_max_radps2)
-        self._act = _ACTIVATIONS[cfg.activation]
+        self.activation = _ACTIVATIONS[cfg.activation]
         hac, hb = cfg.hidden_ac, cfg.hidden_b
         hidden = 2 * hac + 3 * hb
         self._units = [slice(0, hac), slice(hac, 2 * hac)] + [
             slice(2 * hac + k * hb, 2 * hac + (k + 1) * hb) for k in range(3)
         ]
-        self._c = self._units[1]  # C's hidden units
+        self.c_units = self._units[1]  # C's hidden units
         self._b = slice(2 * hac, hidden)  # the three B nets' hidden units
         self.w1 = nn.Parameter(torch.empty(obs_dim, hidden))
         self.w1_terminal = nn.Parameter(torch.empty(hac))
@@ -138,16 +138,16 @@ class QNetwork(nn.Module):
                 z = torch.addr(z, terminal.to(z.dtype), w_t)
         else:
             z = torch.addmm(self.b1[units], x, self.w1[:, units])
-            if terminal is not None and units == self._c:
+            if terminal is not None and units == self.c_units:
                 z = torch.addr(z, terminal.to(z.dtype), self.w1_terminal)
-        return self._act(z)
+        return self.activation(z)
 
     def _b_head(
         self, o_pre: Tensor, o_beta: Tensor, o_max: Tensor
     ) -> tuple[Tensor, Tensor, Tensor]:
         """B = a_max·tanh(a_pre·β/a_max) from the three B nets' outputs: eq. (8) as a bound."""
         beta = F.softplus(o_beta)
-        lo = self.a_max_cfg * _A_MAX_FLOOR
+        lo = self.a_max_cfg * A_MAX_FLOOR
         a_max = torch.sigmoid(o_max) * (self.a_max_cfg - lo) + lo
         B = a_max * torch.tanh(o_pre * beta / a_max)
         return B, beta, a_max
@@ -178,5 +178,5 @@ class QNetwork(nn.Module):
 
     def value(self, obs: Tensor, terminal: Tensor | None = None) -> Tensor:
         """max_a Q(s, a) = C(s, terminal) [reward], shape (n,); only C is computed."""
-        h = self._hidden(obs, terminal, self._c)
-        return torch.mv(h, self.w2[self._c]) + self.b2[1]
+        h = self._hidden(obs, terminal, self.c_units)
+        return torch.mv(h, self.w2[self.c_units]) + self.b2[1]

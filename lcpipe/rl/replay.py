@@ -2,7 +2,8 @@
 
 Transitions are stored in one preallocated float32 numpy array, a row per transition (obs |
 next_obs | action | reward | terminated | truncated), and sampled uniformly with a seeded
-``numpy.random.Generator``: one gather per minibatch, whose columns come back as torch views.
+``numpy.random.Generator``: one gather per minibatch, whose columns come back as numpy views (the
+update, :mod:`lcpipe.rl.gradients`, is numpy arithmetic).
 ``add`` takes a batch of transitions (one simulator step of many agents), ``extend`` a whole
 dataset as arrays (the offline loader's output). ``terminated`` and ``truncated`` are kept apart:
 truncation is not termination.
@@ -15,8 +16,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
-from torch import Tensor
 
 from lcpipe.errors import DataFormatError
 
@@ -33,14 +32,14 @@ TRANSITION_KEYS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Batch:
-    """A sampled minibatch; every field is a float32 tensor, flags are 0.0/1.0."""
+    """A sampled minibatch; every field is a float32 array, flags are 0.0/1.0."""
 
-    obs: Tensor  # (b, d)
-    action: Tensor  # (b,) [rad/s^2]
-    reward: Tensor  # (b,)
-    next_obs: Tensor  # (b, d)
-    terminated: Tensor  # (b,)
-    truncated: Tensor  # (b,)
+    obs: np.ndarray  # (b, d)
+    action: np.ndarray  # (b,) [rad/s^2]
+    reward: np.ndarray  # (b,)
+    next_obs: np.ndarray  # (b, d)
+    terminated: np.ndarray  # (b,)
+    truncated: np.ndarray  # (b,)
 
 
 class ReplayBuffer:
@@ -113,7 +112,7 @@ class ReplayBuffer:
         if self._size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = self.rng.integers(0, self._size, batch_size)
-        rows = torch.from_numpy(self._data[idx])
+        rows = self._data[idx]
         c = self._cols
         return Batch(
             obs=rows[:, c["obs"]],

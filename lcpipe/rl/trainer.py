@@ -16,7 +16,8 @@ error (Fujimoto et al. 2019).
 
 Speed: the nets are tiny, so every tensor operation's fixed cost matters. The parameters of the
 online and target networks live in one flat buffer each (:mod:`lcpipe.rl.optim`), making the Adam
-step, the gradient clip and the target update one operation each.
+step, the gradient clip and the target update one operation each, and the loss's gradient is
+written out by hand (:mod:`lcpipe.rl.gradients`) instead of recorded by autograd.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torch.nn.functional as F  # noqa: N812 (the usual alias)
+from threadpoolctl import threadpool_limits
 from torch import Tensor
 
 from lcpipe.config import to_toml
@@ -43,11 +44,12 @@ from lcpipe.rl.checkpoint import (
     train_state_part,
 )
 from lcpipe.rl.config import TargetConfig, TrainConfig
+from lcpipe.rl.gradients import NetArrays, loss_and_grad, td_target
 from lcpipe.rl.metrics import METRICS_FILE, MetricsWriter
 from lcpipe.rl.optim import FlatAdam, flatten_parameters
 from lcpipe.rl.policy import ExplorationPolicy
 from lcpipe.rl.qnet import QNetwork
-from lcpipe.rl.replay import Batch, ReplayBuffer
+from lcpipe.rl.replay import ReplayBuffer
 from lcpipe.rl.source import TransitionSource
 
 CHECKPOINTS = "checkpoints"
@@ -66,41 +68,9 @@ class TrainResult:
     updates_per_s: float
 
 
-@dataclass(frozen=True)
-class LossInfo:
-    """The pieces of one update's loss (tensors, detached by the caller when logged)."""
-
-    loss: Tensor  # td_loss + λ · bc_loss, what is minimized
-    td_loss: Tensor
-    bc_loss: Tensor | None  # None when λ = 0
-    q: Tensor  # Q(s, a) of the batch (detached)
-
-
 def default_run_dir(cfg: TrainConfig, root: Path = Path("runs")) -> Path:
     """``runs/<name>``."""
     return root / cfg.name
-
-
-def td_target(target: QNetwork, batch: Batch, gamma: float) -> Tensor:
-    """y = r + γ·(1 − terminated)·C_target(s', terminated); truncated transitions bootstrap."""
-    with torch.no_grad():
-        c_next = target.value(batch.next_obs, batch.terminated)
-        return batch.reward + gamma * (1.0 - batch.terminated) * c_next
-
-
-def compute_loss(model: QNetwork, target: QNetwork, batch: Batch, cfg: TrainConfig) -> LossInfo:
-    """TD loss of Q(s, a) against :func:`td_target`, plus the optional behaviour constraint."""
-    h = model.heads(batch.obs)  # terminal flag 0: s is never terminal
-    q = torch.addcmul(h.C, h.A, (h.B - batch.action).square())
-    y = td_target(target, batch, cfg.gamma)
-    td = F.huber_loss(q, y, delta=cfg.huber_delta) if cfg.loss == "huber" else F.mse_loss(q, y)
-    lam = cfg.offline.behaviour_constraint
-    if lam > 0.0:
-        bc = ((h.B - batch.action) / model.a_max_cfg).square().mean()
-        loss = td + lam * bc
-    else:
-        bc, loss = None, td
-    return LossInfo(loss=loss, td_loss=td, bc_loss=bc, q=q.detach())
 
 
 def update_target(target_flat: Tensor, flat: Tensor, cfg: TargetConfig, step: int) -> None:
@@ -126,9 +96,25 @@ def train(
     ``run_dir/checkpoints/``. Raises :class:`TrainingError` on a non-finite loss (the last good
     checkpoint stays in place), :class:`CheckpointError` when resuming with a changed config or
     starting over a run that already has checkpoints.
+
+    ``cfg.threads`` bounds torch's threads and numpy's BLAS pool alike: on a 2-core machine an
+    unbounded OpenBLAS pool made one batch-256 matrix product ~35x slower (3.6 ms vs 0.1 ms).
     """
-    # --- set-up -------------------------------------------------------------------------------
     torch.set_num_threads(cfg.threads)
+    with threadpool_limits(limits=cfg.threads, user_api="blas"):
+        return _train(cfg, source, run_dir, resume=resume, on_log=on_log)
+
+
+def _train(
+    cfg: TrainConfig,
+    source: TransitionSource,
+    run_dir: Path,
+    *,
+    resume: bool,
+    on_log: Callable[[dict[str, Any]], None] | None,
+) -> TrainResult:
+    """:func:`train`, within its thread limits."""
+    # --- set-up -------------------------------------------------------------------------------
     torch.manual_seed(cfg.seed)
     run_dir = Path(run_dir)
     ckpt_dir = run_dir / CHECKPOINTS
@@ -165,6 +151,7 @@ def train(
         target.load_state_dict(model.state_dict())
     flat, grad = flatten_parameters(model)
     target_flat, _ = flatten_parameters(target)
+    net, target_net = NetArrays(model), NetArrays(target)
     optimizer = FlatAdam(flat, grad, lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
     policy = ExplorationPolicy(model, cfg.exploration, seed=cfg.seed + 1)
     if ckpt is not None:
@@ -211,16 +198,14 @@ def train(
 
             # 2. TD update on a uniform replay minibatch
             batch = buffer.sample(cfg.batch_size)
-            info = compute_loss(model, target, batch, cfg)
-            loss_value = info.loss.item()
+            info = loss_and_grad(net, batch, td_target(target_net, batch, cfg.gamma), cfg)
+            loss_value = info.loss
             if not math.isfinite(loss_value):
                 raise TrainingError(
                     f"step {step}: the loss is {loss_value} (non-finite); training stopped, last "
                     f"good checkpoint: {last_ckpt or 'none yet'}; try a lower optim.lr or "
                     "optim.grad_clip_norm, or check the rewards and observations of the data"
                 )
-            optimizer.zero_grad()
-            info.loss.backward()
             grad_norm = optimizer.clip_grad_norm(cfg.optim.grad_clip_norm)
             if not math.isfinite(grad_norm):
                 raise TrainingError(
@@ -234,8 +219,8 @@ def train(
             source.on_update(step)
 
             # 4. log and checkpoint
-            sums["td_loss"] += loss_value if info.bc_loss is None else info.td_loss.item()
-            sums["bc_loss"] += 0.0 if info.bc_loss is None else info.bc_loss.item()
+            sums["td_loss"] += info.td_loss
+            sums["bc_loss"] += info.bc_loss or 0.0
             sums["grad_norm"] += grad_norm
             n_sum += 1
             if step % cfg.log_interval == 0 or step == cfg.steps:
@@ -243,7 +228,7 @@ def train(
                 rate = n_sum / max(now - t_log, 1e-9)
                 record = {k: v / n_sum for k, v in sums.items()}
                 record.update(
-                    mean_q=info.q.mean().item(),
+                    mean_q=info.mean_q,
                     noise_std=policy.std,
                     updates_per_s=rate,
                     buffer_size=len(buffer),

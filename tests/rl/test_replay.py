@@ -38,19 +38,19 @@ def test_columns_stay_aligned() -> None:
     buf = ReplayBuffer(capacity=50, obs_dim=3, seed=1)
     buf.extend(_batch(0, 40))
     b = buf.sample(200)
-    a = b.action.numpy()
-    np.testing.assert_array_equal(b.obs.numpy()[:, 0], a)
-    np.testing.assert_array_equal(b.next_obs.numpy()[:, 2], a + 1)
-    np.testing.assert_array_equal(b.reward.numpy(), -a)
-    np.testing.assert_array_equal(b.terminated.numpy(), (a % 2 == 0).astype(np.float32))
-    np.testing.assert_array_equal(b.truncated.numpy(), (a % 3 == 0).astype(np.float32))
+    a = b.action
+    np.testing.assert_array_equal(b.obs[:, 0], a)
+    np.testing.assert_array_equal(b.next_obs[:, 2], a + 1)
+    np.testing.assert_array_equal(b.reward, -a)
+    np.testing.assert_array_equal(b.terminated, (a % 2 == 0).astype(np.float32))
+    np.testing.assert_array_equal(b.truncated, (a % 3 == 0).astype(np.float32))
 
 
 def test_sampling_is_uniform_and_seeded() -> None:
     def draws(seed: int) -> np.ndarray:
         buf = ReplayBuffer(capacity=100, obs_dim=3, seed=seed)
         buf.extend(_batch(0, 100))
-        return np.concatenate([buf.sample(1000).action.numpy() for _ in range(20)])
+        return np.concatenate([buf.sample(1000).action for _ in range(20)])
 
     a, b = draws(5), draws(5)
     np.testing.assert_array_equal(a, b)

@@ -12,26 +12,28 @@ import torch
 
 from lcpipe.errors import CheckpointError, ConfigError, TrainingError
 from lcpipe.rl import ArraySource, EpisodeRecord, ReplayBuffer, load_checkpoint, train
+from lcpipe.rl.gradients import NetArrays, loss_and_grad, td_target
 from lcpipe.rl.metrics import read_metrics
 from lcpipe.rl.optim import FlatAdam, flatten_parameters
 from lcpipe.rl.qnet import QNetwork
 from lcpipe.rl.replay import Batch
 from lcpipe.rl.source import Policy, TransitionSource
-from lcpipe.rl.trainer import compute_loss, td_target, update_target
+from lcpipe.rl.trainer import update_target
 
 from .algo_harness import fit_predict_save_load
 from .conftest import make_config, synthetic_arrays, toy_arrays, toy_target
 
 
 def _batch(n: int = 6, dim: int = 8, **flags: list[float]) -> Batch:
-    g = torch.Generator().manual_seed(0)
+    rng = np.random.default_rng(0)
+    f32 = np.float32
     return Batch(
-        obs=torch.randn(n, dim, generator=g),
-        action=torch.rand(n, generator=g) - 0.5,
-        reward=torch.rand(n, generator=g) - 1.0,
-        next_obs=torch.randn(n, dim, generator=g),
-        terminated=torch.tensor(flags.get("terminated", [0.0] * n)),
-        truncated=torch.tensor(flags.get("truncated", [0.0] * n)),
+        obs=rng.normal(size=(n, dim)).astype(f32),
+        action=(rng.random(n) - 0.5).astype(f32),
+        reward=(rng.random(n) - 1.0).astype(f32),
+        next_obs=rng.normal(size=(n, dim)).astype(f32),
+        terminated=np.array(flags.get("terminated", [0.0] * n), f32),
+        truncated=np.array(flags.get("truncated", [0.0] * n), f32),
     )
 
 
@@ -42,31 +44,36 @@ def _pair(cfg) -> tuple[QNetwork, QNetwork]:
     return model, target
 
 
+def _q(model: QNetwork, batch: Batch) -> np.ndarray:
+    return model.q(torch.from_numpy(batch.obs), torch.from_numpy(batch.action)).detach().numpy()
+
+
 def test_td_target_uses_the_target_networks_value() -> None:
     cfg = make_config(gamma=0.9)
     model, target = _pair(cfg)
+    target_net = NetArrays(target)
     batch = _batch()
-    y0 = td_target(target, batch, cfg.gamma)
-    q0 = model.q(batch.obs, batch.action).detach()
+    y0 = td_target(target_net, batch, cfg.gamma)
+    q0 = _q(model, batch)
     with torch.no_grad():
         target.b2[1] += 1.0  # C_target(s') rises by exactly 1
-    y1 = td_target(target, batch, cfg.gamma)
-    torch.testing.assert_close(y1 - y0, torch.full_like(y0, 0.9))
-    torch.testing.assert_close(model.q(batch.obs, batch.action).detach(), q0)
+    y1 = td_target(target_net, batch, cfg.gamma)
+    np.testing.assert_allclose(y1 - y0, np.full_like(y0, 0.9), rtol=1e-5)
+    np.testing.assert_array_equal(_q(model, batch), q0)
     with torch.no_grad():
         model.b2[1] += 5.0  # changing the online net leaves the target alone
-    torch.testing.assert_close(td_target(target, batch, cfg.gamma), y1)
+    np.testing.assert_array_equal(td_target(target_net, batch, cfg.gamma), y1)
 
 
 def test_truncated_transitions_bootstrap_terminated_do_not() -> None:
     cfg = make_config(gamma=0.9)
     _, target = _pair(cfg)
     batch = _batch(n=4, terminated=[1.0, 0.0, 0.0, 1.0], truncated=[0.0, 1.0, 0.0, 1.0])
-    y = td_target(target, batch, cfg.gamma)
-    c_next = target.value(batch.next_obs, batch.terminated).detach()
-    expected = batch.reward + 0.9 * torch.tensor([0.0, 1.0, 1.0, 0.0]) * c_next
-    torch.testing.assert_close(y, expected)
-    assert torch.all(c_next[1:3] != 0)
+    y = td_target(NetArrays(target), batch, cfg.gamma)
+    c_next = target.value(torch.from_numpy(batch.next_obs), torch.from_numpy(batch.terminated))
+    expected = batch.reward + 0.9 * np.array([0.0, 1.0, 1.0, 0.0]) * c_next.detach().numpy()
+    np.testing.assert_allclose(y, expected, rtol=1e-5, atol=1e-6)
+    assert np.all(c_next.detach().numpy()[1:3] != 0)
 
 
 def test_target_network_updates() -> None:
@@ -87,14 +94,13 @@ def test_loss_falls_on_a_fixed_batch(loss: str) -> None:
     cfg = make_config(loss=loss, optim__lr=0.003, network__hidden_ac=100, network__hidden_b=150)
     model, target = _pair(cfg)
     flat, grad = flatten_parameters(model)
+    net = NetArrays(model)
     opt = FlatAdam(flat, grad, lr=cfg.optim.lr)
     batch = _batch(n=64)
+    y = td_target(NetArrays(target), batch, cfg.gamma)  # target fixed: a regression problem
     losses = []
     for _ in range(200):
-        info = compute_loss(model, target, batch, cfg)  # target fixed: a regression problem
-        losses.append(info.loss.item())
-        opt.zero_grad()
-        info.loss.backward()
+        losses.append(loss_and_grad(net, batch, y, cfg).loss)
         opt.clip_grad_norm(cfg.optim.grad_clip_norm)
         opt.step()
     assert losses[-1] < 0.05 * losses[0]

@@ -27,13 +27,19 @@ def footprint_lanes(
 
 @dataclass
 class LaneIndex:
-    """Sorted lane entries of every vehicle of every world, for leader/follower queries."""
+    """Sorted lane entries of every vehicle of every world, for leader/follower queries.
+
+    ``group`` and ``padded_vehicle`` hold the (world, lane) group and the vehicle of each sorted
+    entry with a sentinel (-1) before the first and after the last entry, so that a query reads
+    its neighbour's group at a search position without checking the array bounds."""
 
     keys: np.ndarray  # sorted float64 keys
     vehicle: np.ndarray  # vehicle index of each sorted entry
     primary_position: np.ndarray  # sorted position of each vehicle's lowest-lane entry
     n_lanes: int
     span_m: float
+    group: np.ndarray  # group of entry i at group[i + 1]; -1 at both ends
+    padded_vehicle: np.ndarray  # vehicle of entry i at padded_vehicle[i + 1]; -1 at both ends
 
     @classmethod
     def build(
@@ -58,7 +64,14 @@ class LaneIndex:
         order = np.argsort(keys, kind="stable")
         position = np.empty(len(order), dtype=np.int64)
         position[order] = np.arange(len(order))
-        return cls(keys[order], index[order], position[: len(s_m)], n_lanes, span_m)
+        keys = keys[order]
+        group = np.full(len(order) + 2, -1, dtype=np.int64)
+        group[1:-1] = np.floor(keys / span_m)
+        padded_vehicle = np.full(len(order) + 2, -1, dtype=np.int64)
+        padded_vehicle[1:-1] = index[order]
+        return cls(
+            keys, padded_vehicle[1:-1], position[: len(s_m)], n_lanes, span_m, group, padded_vehicle
+        )
 
     def primary_order(self) -> np.ndarray:
         """Vehicle indices sorted by (world, lowest footprint lane, s)."""
@@ -67,44 +80,41 @@ class LaneIndex:
     def primary_leader(self) -> np.ndarray:
         """Leader of every vehicle in its lowest footprint lane (its lane when lane keeping),
         read off the sorted entries without a search; -1 when none."""
-        nxt = self.primary_position + 1
-        valid = nxt < len(self.keys)
-        nxt_c = np.minimum(nxt, max(len(self.keys) - 1, 0))
-        group = np.floor(self.keys / self.span_m)
-        valid &= group[nxt_c] == group[self.primary_position]
-        return np.where(valid, self.vehicle[nxt_c], -1)
-
-    def _query(
-        self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray, ahead: bool
-    ) -> np.ndarray:
-        keys = _key(world, lane, s_m, self.n_lanes, self.span_m)
-        group = world.astype(np.int64) * self.n_lanes + lane
-        if ahead:
-            j = np.searchsorted(self.keys, keys, side="right")
-        else:
-            j = np.searchsorted(self.keys, keys, side="left") - 1
-        valid = (j >= 0) & (j < len(self.keys))
-        jc = clamp(j, 0, max(len(self.keys) - 1, 0))
-        if len(self.keys):
-            valid &= np.floor(self.keys[jc] / self.span_m).astype(np.int64) == group
-        out = np.full(len(keys), -1, dtype=np.int64)
-        out[valid] = self.vehicle[jc[valid]]
-        return out
+        return self._in_group(self.primary_position + 2, self.group[self.primary_position + 1])
 
     def leader(self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray) -> np.ndarray:
         """Index of the nearest vehicle strictly ahead of s in (world, lane), or -1."""
-        return self._query(world, lane, s_m, ahead=True)
+        group, keys = self._query_keys(world, lane, s_m)
+        return self._in_group(np.searchsorted(self.keys, keys, side="right") + 1, group)
 
-    def follower(self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray) -> np.ndarray:
-        """Index of the nearest vehicle strictly behind s in (world, lane), or -1."""
-        return self._query(world, lane, s_m, ahead=False)
+    def leader_and_follower(
+        self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Indices of the nearest vehicles strictly ahead of and strictly behind s in
+        (world, lane), or -1."""
+        group, keys = self._query_keys(world, lane, s_m)
+        ahead = np.searchsorted(self.keys, keys, side="right") + 1
+        behind = np.searchsorted(self.keys, keys, side="left")
+        return self._in_group(ahead, group), self._in_group(behind, group)
 
     def adjacent_pairs(self) -> tuple[np.ndarray, np.ndarray]:
         """(follower, leader) vehicle indices of consecutive entries in the same (world, lane)."""
-        group = np.floor(self.keys / self.span_m)
+        group = self.group[1:-1]
         same = group[1:] == group[:-1]
         same &= self.vehicle[1:] != self.vehicle[:-1]
         return self.vehicle[:-1][same], self.vehicle[1:][same]
+
+    def _query_keys(
+        self, world: np.ndarray, lane: np.ndarray, s_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        group = world.astype(np.int64) * self.n_lanes + lane
+        return group, group * self.span_m + (np.asarray(s_m, dtype=np.float64) + 1000.0)
+
+    def _in_group(self, padded_position: np.ndarray, group: np.ndarray) -> np.ndarray:
+        """The vehicle of the entry at each padded position if it is in ``group``, else -1."""
+        return np.where(
+            self.group[padded_position] == group, self.padded_vehicle[padded_position], -1
+        )
 
 
 def _key(
@@ -118,17 +128,15 @@ def gap_to(
     index: np.ndarray, s_m: np.ndarray, own_s_m: np.ndarray, length_m: float, ahead: bool
 ) -> np.ndarray:
     """Bumper-to-bumper gap [m] to the vehicles ``index`` (-1 → inf) from positions ``own_s_m``."""
-    found = index >= 0
-    gap = np.full(len(index), np.inf)
-    other = s_m[index[found]]
-    gap[found] = (other - own_s_m[found]) if ahead else (own_s_m[found] - other)
-    gap[found] -= length_m
-    return gap
+    if len(s_m) == 0:
+        return np.full(len(index), np.inf)
+    other = s_m[index]
+    gap = (other - own_s_m) if ahead else (own_s_m - other)
+    return np.where(index >= 0, gap - length_m, np.inf)
 
 
 def value_of(index: np.ndarray, values: np.ndarray, missing: float) -> np.ndarray:
     """``values[index]`` where a vehicle was found, ``missing`` where the index is -1."""
-    found = index >= 0
-    out = np.full(len(index), missing, dtype=np.float64)
-    out[found] = values[index[found]]
-    return out
+    if len(values) == 0:
+        return np.full(len(index), missing, dtype=np.float64)
+    return np.where(index >= 0, values[index], missing)

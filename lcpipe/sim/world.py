@@ -238,24 +238,29 @@ class Simulator:
     def _end_manoeuvres(self, index: LaneIndex, collided: np.ndarray, close: bool) -> None:
         v = self.veh
         lc = self.cfg.lane_change
-        agent = v.is_agent
-        deviation = self.road.lane_center_m(v.target_lane) - v.d_m
-        road_rate = self.road.curvature_1pm(v.s_m) * v.speed_mps
-        elapsed_s = (self.step_count - v.episode_start_step) * self.dt_s
+        agents = np.flatnonzero(v.is_agent)
+        if len(agents) == 0:
+            return
+        s, speed = v.s_m[agents], v.speed_mps[agents]
+        deviation = self.road.lane_center_m(v.target_lane[agents]) - v.d_m[agents]
+        road_rate = self.road.curvature_1pm(s) * speed
+        elapsed_s = (self.step_count - v.episode_start_step[agents]) * self.dt_s
         done = (
             (np.abs(deviation) < lc.done_lateral_error_m)
-            & (np.abs(v.heading_rad) < lc.done_heading_rad)
-            & (np.abs(v.yaw_rate_radps - road_rate) < lc.done_yaw_rate_radps)
+            & (np.abs(v.heading_rad[agents]) < lc.done_heading_rad)
+            & (np.abs(v.yaw_rate_radps[agents] - road_rate) < lc.done_yaw_rate_radps)
         )
-        crashed = agent & collided
-        completed = agent & ~crashed & done
-        running = agent & ~crashed & ~completed
-        aborted = np.zeros(len(v), dtype=bool)
+        crashed = collided[agents]
+        completed = ~crashed & done
+        running = ~crashed & ~completed
+        aborted = np.zeros(len(agents), dtype=bool)
         if close:
             timed_out = running
         else:
-            changing = np.flatnonzero(running & (v.status == LaneChangeStatus.CHANGING_LANES))
-            aborted[changing[~self._gap_ok(index, changing)]] = True
+            changing = np.flatnonzero(
+                running & (v.status[agents] == LaneChangeStatus.CHANGING_LANES)
+            )
+            aborted[changing[~self._gap_ok(index, agents[changing])]] = True
             timed_out = running & ~aborted & (elapsed_s >= lc.max_duration_s - 1e-9)
         for mask, outcome in (
             (crashed, "collided"),
@@ -264,12 +269,11 @@ class Simulator:
             (timed_out, "truncated"),
         ):
             if mask.any():
-                which = np.flatnonzero(mask)
+                which = agents[mask]
                 self._pending_final.append((which, self._finish(which, outcome)))
         if aborted.any():
-            self._start_episodes(
-                np.flatnonzero(aborted), v.origin_lane[aborted], AgentKind.RETURN_AFTER_ABORT
-            )
+            which = agents[aborted]
+            self._start_episodes(which, v.origin_lane[which], AgentKind.RETURN_AFTER_ABORT)
 
     def _finish(self, which: np.ndarray, outcome: str) -> dict[str, np.ndarray]:
         """End the episodes of vehicles ``which``: log the event, put the vehicle back to lane
@@ -340,8 +344,7 @@ class Simulator:
         if len(which) == 0:
             return np.zeros(0, dtype=bool)
         world, lane, s = v.world[which], v.target_lane[which], v.s_m[which]
-        lead = index.leader(world, lane, s)
-        follow = index.follower(world, lane, s)
+        lead, follow = index.leader_and_follower(world, lane, s)
         length = self.cfg.traffic.vehicle_length_m
         return gap_acceptable(
             v.speed_mps[which],
@@ -355,6 +358,8 @@ class Simulator:
     def _check_waiting(self, index: LaneIndex) -> None:
         v = self.veh
         waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING_FOR_GAP) & (v.remove == 0))
+        if len(waiting) == 0:
+            return
         room = v.s_m[waiting] < self.road.length_m - self.cfg.lane_change.road_end_margin_m
         ok = self._gap_ok(index, waiting) & room
         accepted, rejected = waiting[ok], waiting[~ok]
@@ -373,36 +378,32 @@ class Simulator:
     # -- F. longitudinal ----------------------------------------------------------------------
 
     def _longitudinal_accel(self, index: LaneIndex) -> np.ndarray:
-        """IDM/IDM+ toward the leader; lane changers take the min over both lanes' leaders."""
+        """IDM/IDM+ toward the leader; lane changers take the min over both lanes' leaders.
+
+        One IDM evaluation covers every vehicle toward its leader, then each lane changer toward
+        the leaders in its origin and in its target lane."""
         v = self.veh
-        length = self.cfg.traffic.vehicle_length_m
+        n = len(v)
         lead = index.primary_leader()
+        follower = np.arange(n)
+        changers = np.flatnonzero(v.is_agent)
+        m = len(changers)
+        if m:
+            lanes = np.concatenate([v.origin_lane[changers], v.target_lane[changers]])
+            both = np.concatenate([changers, changers])
+            lead = np.concatenate([lead, index.leader(v.world[both], lanes, v.s_m[both])])
+            follower = np.concatenate([follower, both])
+        s = v.s_m[follower]
         accel = idm_acceleration(
-            v.speed_mps,
-            gap_to(lead, v.s_m, v.s_m, length, ahead=True),
+            v.speed_mps[follower],
+            gap_to(lead, v.s_m, s, self.cfg.traffic.vehicle_length_m, ahead=True),
             value_of(lead, v.speed_mps, 0.0),
-            v.desired_speed_mps,
+            v.desired_speed_mps[follower],
             **self._idm,
         )
-        changers = np.flatnonzero(v.is_agent)
-        if len(changers):
-            accel[changers] = np.minimum(
-                self._idm_toward(index, changers, v.origin_lane[changers], length),
-                self._idm_toward(index, changers, v.target_lane[changers], length),
-            )
-        return accel
-
-    def _idm_toward(
-        self, index: LaneIndex, which: np.ndarray, lane: np.ndarray, length_m: float
-    ) -> np.ndarray:
-        v = self.veh
-        s = v.s_m[which]
-        lead = index.leader(v.world[which], lane, s)
-        gap = gap_to(lead, v.s_m, s, length_m, ahead=True)
-        lead_speed = value_of(lead, v.speed_mps, 0.0)
-        return idm_acceleration(
-            v.speed_mps[which], gap, lead_speed, v.desired_speed_mps[which], **self._idm
-        )
+        if m:
+            accel[changers] = np.minimum(accel[n : n + m], accel[n + m :])
+        return accel[:n]
 
     # -- records ------------------------------------------------------------------------------
 

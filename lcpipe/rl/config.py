@@ -48,6 +48,14 @@ class OptimConfig:
 
     lr: float = param(0.01, "Adam learning rate alpha (paper: 0.01)", lo=0.0, hi=10.0)
     adam_eps: float = param(1e-8, "Adam epsilon", lo=0.0, hi=1.0)
+    lr_decay: Literal["none", "linear", "cosine"] = param(
+        "none",
+        "learning-rate schedule over the run's steps: constant (paper), or falling linearly or "
+        "along a half cosine (Loshchilov & Hutter 2017, no restarts) to lr * lr_end_fraction",
+    )
+    lr_end_fraction: float = param(
+        0.1, "with lr_decay: the learning rate at the last step as a fraction of lr", lo=0.0, hi=1.0
+    )
     grad_clip_norm: float = param(
         10.0, "clip the global gradient L2 norm to this; 0 disables (our choice)", lo=0.0
     )

@@ -49,12 +49,9 @@ def _softplus(x: Array) -> Array:
     return np.logaddexp(0.0, x)  # log(1 + e^x)
 
 
-#: Per activation: the forward h = act(z), and dL/dz from dL/dh (overwritten), z and h.
+#: Per activation other than ReLU (which has a fast path in :meth:`NetArrays.activate`): the
+#: forward h = act(z), and dL/dz from dL/dh (overwritten), z and h.
 _ACTIVATIONS: dict[str, tuple[Callable[[Array], Array], Callable[[Array, Array, Array], Array]]] = {
-    "relu": (
-        lambda z: np.maximum(z, 0.0),
-        lambda d_h, z, h: np.multiply(d_h, z > 0, out=d_h),
-    ),
     "tanh": (np.tanh, lambda d_h, z, h: np.multiply(d_h, 1.0 - h * h, out=d_h)),
     "elu": (
         lambda z: np.where(z > 0, z, np.expm1(np.minimum(z, 0.0))),
@@ -80,28 +77,71 @@ class LossInfo:
 class NetArrays:
     """Zero-copy numpy views of a :class:`QNetwork`'s parameters, buffers and (where set)
     gradients, made once: they follow every in-place change of the torch tensors (Adam steps,
-    target updates, ``load_state_dict``)."""
+    target updates, ``load_state_dict``). Also holds reusable work arrays, so an update
+    allocates no batch × hidden array anew."""
 
     def __init__(self, model: QNetwork) -> None:
         self.model = model
+        self.activation = model.cfg.activation
         self.p = {name: t.detach().numpy() for name, t in model.named_parameters()}
         self.p.update({name: t.numpy() for name, t in model.named_buffers()})
         self.grad = {
             name: t.grad.numpy() for name, t in model.named_parameters() if t.grad is not None
         }
-        self.act, self.act_backward = _ACTIVATIONS[model.cfg.activation]
+        self.head_sizes = self.p["block_mask"].sum(axis=1).astype(np.int64)  # hidden units
+        self._work: dict[str, Array] = {}
+
+    def work(self, name: str, shape: tuple[int, ...], dtype: type = np.float32) -> Array:
+        """A reusable array (contents undefined) of ``shape``, one per ``name``."""
+        buf = self._work.get(name)
+        if buf is None or buf.shape != shape:
+            buf = self._work[name] = np.empty(shape, dtype)
+        return buf
+
+    def hidden(
+        self, obs: Array, units: slice, terminal: Array | None = None
+    ) -> tuple[Array, Array, Array]:
+        """(x1, z, h) of ``units`` for raw observations: x1 = [standardized obs, 1 (, flag)],
+        z = x1 @ [w1; b1 (; w1_terminal)] the pre-activations, h = act(z). The bias (and the
+        terminal flag, C's units only) ride in the one matrix product."""
+        p, (n, d) = self.p, obs.shape
+        rows = [p["w1"][:, units], p["b1"][None, units]]
+        if terminal is not None:
+            rows.append(p["w1_terminal"][None, :])
+        x1 = self.work(f"x1{len(rows)}", (n, d + len(rows) - 1))
+        np.subtract(obs, p["obs_mean"], out=x1[:, :d])
+        np.divide(x1[:, :d], p["obs_std"], out=x1[:, :d])
+        x1[:, d] = 1.0
+        if terminal is not None:
+            x1[:, d + 1] = terminal
+        width = units.stop - units.start if units.stop is not None else p["w1"].shape[1]
+        z = np.matmul(x1, np.concatenate(rows), out=self.work(f"z{width}", (n, width)))
+        return x1, z, self.activate(z)
+
+    def activate(self, z: Array) -> Array:
+        """h = act(z); ReLU as max(z, 0) against a zero array (against the scalar 0, numpy
+        takes a path ~5× slower here)."""
+        if self.activation != "relu":
+            return _ACTIVATIONS[self.activation][0](z)
+        zeros = self.work(f"zeros{z.shape}", z.shape)
+        zeros.fill(0.0)
+        return np.maximum(z, zeros, out=self.work(f"h{z.shape}", z.shape))
+
+    def activate_backward(self, d_h: Array, z: Array, h: Array) -> Array:
+        """dL/dz from dL/dh (overwritten in place)."""
+        if self.activation != "relu":
+            return _ACTIVATIONS[self.activation][1](d_h, z, h)
+        positive = np.greater(h, 0.0, out=self.work("positive", h.shape, bool))
+        return np.multiply(d_h, positive, out=d_h)
 
 
 def td_target(target: NetArrays, batch: Batch, gamma: float) -> Array:
     """y = r + γ·(1 − terminated)·C_target(s′, terminated) (QNetwork.value, in numpy)."""
     p = target.p
     c = target.model.c_units
-    terminated = batch.terminated
-    z = (batch.next_obs - p["obs_mean"]) / p["obs_std"] @ p["w1"][:, c]
-    z += p["b1"][c]
-    z += terminated[:, None] * p["w1_terminal"]
-    c_next = target.act(z) @ p["w2"][c] + p["b2"][1]
-    return batch.reward + gamma * (1.0 - terminated) * c_next
+    _, _, h = target.hidden(batch.next_obs, c, batch.terminated)
+    c_next = h @ p["w2"][c] + p["b2"][1]
+    return batch.reward + gamma * (1.0 - batch.terminated) * c_next
 
 
 def loss_and_grad(net: NetArrays, batch: Batch, y: Array, cfg: TrainConfig) -> LossInfo:
@@ -115,10 +155,7 @@ def loss_and_grad(net: NetArrays, batch: Batch, y: Array, cfg: TrainConfig) -> L
     mask = p["block_mask"]
 
     # forward: the five heads in one wide hidden layer (see QNetwork), then eq. (7)
-    x = (batch.obs - p["obs_mean"]) / p["obs_std"]
-    z = x @ p["w1"]
-    z += p["b1"]
-    h = net.act(z)
+    x1, z, h = net.hidden(batch.obs, slice(None))
     out = h @ (p["w2"] * mask).T
     out += p["b2"]
     o_a, o_c, o_pre, o_beta, o_max = out.T
@@ -154,13 +191,14 @@ def loss_and_grad(net: NetArrays, batch: Batch, y: Array, cfg: TrainConfig) -> L
     d_out[:, 2] = d_b * one_minus_t2 * beta  # ∂B/∂a_pre
     d_out[:, 3] = d_b * one_minus_t2 * o_pre * _sigmoid(o_beta)  # ∂B/∂β · softplus′
     d_out[:, 4] = d_b * (t - one_minus_t2 * u) * (a_max_cfg - lo) * s_max * (1.0 - s_max)
-    d_h = d_out @ mask  # each hidden unit receives its own head's output gradient
+    d_h = np.repeat(d_out, net.head_sizes, axis=1)  # each unit gets its own head's gradient
     np.sum(d_out, axis=0, out=grad["b2"])
     np.einsum("ij,ij->j", h, d_h, out=grad["w2"])
     d_h *= p["w2"]
-    d_z = net.act_backward(d_h, z, h)
-    np.sum(d_z, axis=0, out=grad["b1"])
-    np.matmul(x.T, d_z, out=grad["w1"])
+    d_z = net.activate_backward(d_h, z, h)
+    d_w1b1 = np.matmul(x1.T, d_z, out=net.work("d_w1b1", (x1.shape[1], d_z.shape[1])))
+    grad["w1"][:] = d_w1b1[:-1]
+    grad["b1"][:] = d_w1b1[-1]
     grad["w1_terminal"][:] = 0.0
     td = float(td)
     loss = td if bc is None else td + lam * bc

@@ -4,7 +4,7 @@ Two kinds of record, told apart by ``kind``:
 
 * ``"update"``, every ``log_interval`` updates: ``step``, ``td_loss``, ``bc_loss`` and
   ``grad_norm`` (means over the interval), ``mean_q`` (mean Q(s, a) of the record's own batch),
-  ``noise_std``, ``updates_per_s``, ``buffer_size``;
+  ``noise_std``, ``lr``, ``updates_per_s``, ``buffer_size``;
 * ``"episode"``, for every lane change a source reports: ``step``, ``total_reward``,
   ``reward_acce``, ``reward_rate``, ``reward_time`` (paper eq. 6), ``outcome``, ``length_steps``.
 

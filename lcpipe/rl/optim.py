@@ -21,6 +21,19 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor, nn
 
+from lcpipe.rl.config import OptimConfig
+
+
+def learning_rate(cfg: OptimConfig, step: int, total_steps: int) -> float:
+    """The learning rate of update ``step`` (1-based) of ``total_steps`` under ``cfg.lr_decay``:
+    ``lr`` throughout, or from ``lr`` at step 1 down to ``lr · lr_end_fraction`` at the last
+    step, linearly or along a half cosine."""
+    if cfg.lr_decay == "none" or total_steps <= 1:
+        return cfg.lr
+    frac = min(max(step - 1, 0) / (total_steps - 1), 1.0)
+    fall = frac if cfg.lr_decay == "linear" else 0.5 * (1.0 - math.cos(math.pi * frac))
+    return cfg.lr * (1.0 - (1.0 - cfg.lr_end_fraction) * fall)
+
 
 def flatten_parameters(module: nn.Module) -> tuple[Tensor, Tensor]:
     """Make ``module``'s parameters and their ``.grad`` views of two flat buffers; return both.

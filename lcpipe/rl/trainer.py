@@ -46,7 +46,7 @@ from lcpipe.rl.checkpoint import (
 from lcpipe.rl.config import TargetConfig, TrainConfig
 from lcpipe.rl.gradients import NetArrays, loss_and_grad, td_target
 from lcpipe.rl.metrics import METRICS_FILE, MetricsWriter
-from lcpipe.rl.optim import FlatAdam, flatten_parameters
+from lcpipe.rl.optim import FlatAdam, flatten_parameters, learning_rate
 from lcpipe.rl.policy import ExplorationPolicy
 from lcpipe.rl.qnet import QNetwork
 from lcpipe.rl.replay import ReplayBuffer
@@ -197,6 +197,7 @@ def _train(
                 log.episode(step, episode)
 
             # 2. TD update on a uniform replay minibatch
+            optimizer.lr = learning_rate(cfg.optim, step, cfg.steps)
             batch = buffer.sample(cfg.batch_size)
             info = loss_and_grad(net, batch, td_target(target_net, batch, cfg.gamma), cfg)
             loss_value = info.loss
@@ -230,6 +231,7 @@ def _train(
                 record.update(
                     mean_q=info.mean_q,
                     noise_std=policy.std,
+                    lr=optimizer.lr,
                     updates_per_s=rate,
                     buffer_size=len(buffer),
                 )

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 import torch
 
-from lcpipe.rl.config import NetworkConfig
-from lcpipe.rl.optim import FlatAdam, flatten_parameters
+from lcpipe.rl.config import NetworkConfig, OptimConfig
+from lcpipe.rl.optim import FlatAdam, flatten_parameters, learning_rate
 from lcpipe.rl.qnet import QNetwork
 
 
@@ -64,3 +66,21 @@ def test_state_round_trip() -> None:
     assert float(b.step_count) == 1.0
     with pytest.raises(ValueError, match="shape"):
         FlatAdam(torch.zeros(2), torch.zeros(2), lr=0.1).load_state_dict(a.state_dict())
+
+
+def test_learning_rate_schedules() -> None:
+    const = OptimConfig(lr=0.01)
+    assert learning_rate(const, 1, 100) == learning_rate(const, 100, 100) == 0.01
+    for kind in ("linear", "cosine"):
+        cfg = OptimConfig(lr=0.01, lr_decay=kind, lr_end_fraction=0.1)
+        assert learning_rate(cfg, 1, 101) == pytest.approx(0.01)
+        assert learning_rate(cfg, 101, 101) == pytest.approx(0.001)
+        rates = [learning_rate(cfg, s, 101) for s in range(1, 102)]
+        assert all(a >= b for a, b in itertools.pairwise(rates))
+    # halfway: the linear and the cosine schedule both sit at the midpoint lr * (1 + f) / 2
+    for kind in ("linear", "cosine"):
+        cfg = OptimConfig(lr=0.01, lr_decay=kind, lr_end_fraction=0.1)
+        assert learning_rate(cfg, 51, 101) == pytest.approx(0.0055)
+    # a quarter in: the cosine has fallen less than the line, (1 - cos(pi/4)) / 2 = 0.146 of it
+    cos = OptimConfig(lr=0.01, lr_decay="cosine", lr_end_fraction=0.0)
+    assert learning_rate(cos, 26, 101) == pytest.approx(0.01 * (1 - 0.1464466), rel=1e-5)

@@ -55,21 +55,30 @@ def unzigzag32(values: np.ndarray) -> np.ndarray:
 
 
 def encode_varints(values: np.ndarray) -> bytes:
-    """Varint-encode an unsigned integer array (uint8/16/32/64) into one byte string.
-
-    Column k of an (n, groups) byte table holds bits 7k..7k+6 of each value, with the
-    continuation bit set when higher bits remain; a value uses its columns up to and including the
-    first without a continuation bit, so the boolean mask "column 0, or the previous column
-    continues" selects the bytes in order.
-    """
+    """Varint-encode an unsigned integer array (uint8/16/32/64) into one byte string."""
     v = np.ascontiguousarray(values)
     if v.dtype.kind != "u":
         raise TypeError(f"encode_varints needs an unsigned array, got {v.dtype}")
-    if v.size == 0:
-        return b""
-    vmax = int(v.max())
-    if vmax < 0x80:
-        return v.astype(np.uint8, copy=False).tobytes()
+    return encode_varint_rows(v.reshape(1, -1))[0]
+
+
+def encode_varint_rows(values: np.ndarray) -> list[bytes]:
+    """Varint-encode each row of a 2-d unsigned array into a byte string of its own, in one pass
+    over all rows (the payloads of a message's varint columns).
+
+    Column k of an (values, groups) byte table holds bits 7k..7k+6 of each value, with the
+    continuation bit set when higher bits remain; a value uses its columns up to and including the
+    first without a continuation bit, so the boolean mask "column 0, or the previous column
+    continues" selects the bytes in order, and its row sums are the encoded lengths.
+    """
+    rows, n = values.shape
+    if values.size == 0:
+        return [b""] * rows
+    vmax = int(values.max())
+    if vmax < 0x80:  # one byte per value
+        data = values.astype(np.uint8).tobytes()
+        return [data[i : i + n] for i in range(0, rows * n, n)]
+    v = values.ravel()
     groups = (vmax.bit_length() + 6) // 7
     table = np.empty((v.size, groups), np.uint8)
     seven = v.dtype.type(7)
@@ -85,7 +94,9 @@ def encode_varints(values: np.ndarray) -> bytes:
     mask = np.empty((v.size, groups), np.bool_)
     mask[:, 0] = True
     mask[:, 1:] = table[:, :-1] >= 0x80
-    return table[mask].tobytes()
+    data = table[mask].tobytes()
+    ends = np.cumsum(mask.reshape(rows, n * groups).sum(axis=1)).tolist()
+    return [data[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
 
 
 def decode_varints(data: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:
@@ -149,6 +160,10 @@ class _Plan:
         self.scalars = [
             (f.name, f.type.wire_type, tag_bytes(f.number, f.type.wire_type)) for f in spec.scalars
         ]
+        #: The varint columns, encoded together by :func:`_varint_payloads`: unsigned ones first,
+        #: then the sint32 ones (zigzag).
+        self.unsigned = [name for name, _, how, _, _ in self.columns if how == _VARINT]
+        self.zigzag = [name for name, _, how, _, _ in self.columns if how == _ZIGZAG]
         self.empty = {f.name: np.empty(0, f.dtype) for f in spec.columns}
 
 
@@ -162,12 +177,19 @@ def _plan(spec: MessageSpec) -> _Plan:
     return plan
 
 
-def _payload(how: int, values: np.ndarray) -> bytes:
-    if how in (_FIXED, _BOOL):
-        return values.tobytes()  # already contiguous in the field dtype (bool is 0/1 bytes)
-    if how == _ZIGZAG:
-        return encode_varints(zigzag32(values))
-    return encode_varints(values)
+def _varint_payloads(plan: _Plan, n: int, cols: Mapping[str, np.ndarray]) -> dict[str, bytes]:
+    """The payloads of a message's varint columns, from one encoding pass over all of them.
+
+    The columns are stacked as int64 rows (uint64 values wrap and come back by the view as
+    uint64); the sint32 rows are zigzag-encoded together, n ↦ (n << 1) ^ (n >> 63), which equals
+    the 32-bit zigzag for int32 values."""
+    names = plan.unsigned + plan.zigzag
+    block = np.empty((len(names), n), np.int64)
+    for row, name in zip(block, names, strict=True):
+        row[:] = cols[name]
+    signed = block[len(plan.unsigned) :]
+    signed[:] = (signed << 1) ^ (signed >> 63)
+    return dict(zip(names, encode_varint_rows(block.view(np.uint64)), strict=True))
 
 
 def coerce_columns(
@@ -245,8 +267,10 @@ def encode_coerced(
             if packed != _ZERO8:
                 parts += (tag, packed)
     if n:
+        varints = _varint_payloads(plan, n, cols)
         for name, _, how, tag, _ in plan.columns:
-            payload = _payload(how, cols[name])
+            # fixed-width and bool values are already contiguous in the field dtype (bool: 0/1)
+            payload = varints[name] if how in (_ZIGZAG, _VARINT) else cols[name].tobytes()
             parts += (tag, varint_bytes(len(payload)), payload)
     return b"".join(parts)
 

@@ -60,8 +60,31 @@ def pair_transitions(
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Transitions from agent rows (any order), and the indices of action rows that have no
     successor yet (an episode cut by a truncated log, or still running in a live simulation)."""
-    episode = np.asarray(rows["episode_id"], dtype=np.int64)
-    step_index = np.asarray(rows["step_index"], dtype=np.int64)
+    return pair_rows(pairing_columns(rows, spec), weights)
+
+
+def pairing_columns(rows: Mapping[str, np.ndarray], spec: str) -> dict[str, np.ndarray]:
+    """What :func:`pair_rows` reads of agent rows: ids, step index and flags, the observation
+    (n, dim) of ``spec``, and the action and next-state values of the reward (eqs. 3–5)."""
+    return {
+        "episode_id": np.asarray(rows["episode_id"], dtype=np.int64),
+        "step_index": np.asarray(rows["step_index"], dtype=np.int64),
+        "final": np.asarray(rows["final"], dtype=bool),
+        "obs": build_observation(rows, spec),
+        "action": np.asarray(rows["action_yaw_accel_radps2"]),
+        "yaw_rate_radps": np.asarray(rows["yaw_rate_radps"]),
+        "lateral_deviation_m": np.asarray(rows["lateral_deviation_m"]),
+        "terminated": np.asarray(rows["terminated"], dtype=bool),
+        "truncated": np.asarray(rows["truncated"], dtype=bool)
+        | np.asarray(rows["aborted"], dtype=bool),  # aborts end an episode like a time limit
+    }
+
+
+def pair_rows(
+    columns: Mapping[str, np.ndarray], weights: RewardConfig
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """:func:`pair_transitions` on the :func:`pairing_columns` of the rows."""
+    episode, step_index = columns["episode_id"], columns["step_index"]
     # Logged rows are in time order, so a stable sort by episode (a linear-time radix sort for
     # integers) already orders each episode by step; other orders fall back to a full lexsort.
     order = np.argsort(episode, kind="stable")
@@ -69,37 +92,30 @@ def pair_transitions(
     if np.any((ep[1:] == ep[:-1]) & (k[1:] <= k[:-1])):
         order = np.lexsort((step_index, episode))
         ep, k = episode[order], step_index[order]
-    final = np.asarray(rows["final"], dtype=bool)[order]
+    final = columns["final"]
+    final_sorted = final[order]
     has_next = np.zeros(len(order), dtype=bool)
     has_next[:-1] = (ep[1:] == ep[:-1]) & (k[1:] == k[:-1] + 1)
-    acts = ~final & has_next
-    i = np.flatnonzero(acts)
-    nxt = i + 1
-    sorted_rows = {name: np.asarray(rows[name])[order] for name in _needed_fields(spec)}
-    obs = build_observation(sorted_rows, spec)
+    i = np.flatnonzero(~final_sorted & has_next)
+    row, nxt = order[i], order[i + 1]  # each action row and its successor
+    action, obs = columns["action"][row], columns["obs"]
     next_final = final[nxt]
     transitions = {
-        "obs": obs[i],
-        "action": sorted_rows["action_yaw_accel_radps2"][i].astype(np.float32),
+        "obs": obs[row],
+        "action": action.astype(np.float32),
         "reward": step_reward(
-            sorted_rows["action_yaw_accel_radps2"][i],
-            sorted_rows["yaw_rate_radps"][nxt],
-            sorted_rows["lateral_deviation_m"][nxt],
+            action,
+            columns["yaw_rate_radps"][nxt],
+            columns["lateral_deviation_m"][nxt],
             weights,
         ).astype(np.float32),
         "next_obs": obs[nxt],
-        "terminated": next_final & sorted_rows["terminated"][nxt],
-        "truncated": next_final & (sorted_rows["truncated"][nxt] | sorted_rows["aborted"][nxt]),
+        "terminated": next_final & columns["terminated"][nxt],
+        "truncated": next_final & columns["truncated"][nxt],
         "episode_id": ep[i],
     }
-    waiting = order[~final & ~has_next]
+    waiting = order[~final_sorted & ~has_next]
     return transitions, np.sort(waiting)
-
-
-def _needed_fields(spec: str) -> tuple[str, ...]:
-    extra = ("action_yaw_accel_radps2", "yaw_rate_radps", "lateral_deviation_m")
-    flags = ("terminated", "truncated", "aborted")
-    return tuple(dict.fromkeys((*spec_fields(spec), *extra, *flags)))
 
 
 def concat_transitions(blocks: Sequence[Mapping[str, np.ndarray]], obs_dim: int) -> dict:

@@ -4,7 +4,7 @@ Each training step advances the simulator by one step of dt; every lane-changing
 world acts with the trainer's exploration policy (greedy B(s) plus decaying noise), and the step is
 logged to MCAP exactly as ``lcpipe simulate`` logs it — an online run leaves a dataset behind in
 ``runs/<name>/dataset/``. The transitions are rebuilt from the step's agent rows by the same pairing
-the offline loader uses (:func:`lcpipe.data.transitions.pair_transitions`), so online and offline
+the offline loader uses (:func:`lcpipe.data.transitions.pair_rows`), so online and offline
 training see identical tuples for identical logs.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.dataset import add_shard, create_dataset, load_manifest
-from lcpipe.data.transitions import pair_transitions
+from lcpipe.data.transitions import pair_rows, pairing_columns
 from lcpipe.data.writer import ShardWriter
 from lcpipe.observation import build_observation, spec_fields
 from lcpipe.rl.config import TrainConfig
@@ -90,7 +90,7 @@ class OnlineSource:
         self.counts = ShardCounts()
         self.dataset_ids: tuple[str, ...] = ()
         self._waiting: dict[str, np.ndarray] | None = None
-        self._returns: dict[int, list[float]] = {}
+        self._returns: dict[int, list[float]] = {}  # episode id: r_acce, r_rate, r_time, steps
 
     def __enter__(self) -> OnlineSource:
         self.writer.__enter__()
@@ -150,29 +150,35 @@ class OnlineSource:
         self.counts.add_record(record, last=last)
 
     def _pair(self, rows: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Transitions completed by this step's agent rows; action rows still waiting for their
-        successor are kept for the next step."""
+        """Transitions completed by this step's agent rows; the pairing columns of action rows
+        still waiting for their successor are kept for the next step."""
+        columns = pairing_columns(rows, self.cfg.observation)
         if self._waiting is not None:
-            rows = {k: np.concatenate([self._waiting[k], v]) for k, v in rows.items()}
-        transitions, waiting = pair_transitions(rows, self.cfg.observation, self.cfg.reward)
-        self._waiting = {k: v[waiting] for k, v in rows.items()}
+            columns = {k: np.concatenate([self._waiting[k], v]) for k, v in columns.items()}
+        transitions, waiting = pair_rows(columns, self.cfg.reward)
+        self._waiting = {k: v[waiting] for k, v in columns.items()}
         return transitions
 
     def _finished_episodes(self, rows: Mapping[str, np.ndarray]) -> list[EpisodeRecord]:
-        """Per-episode sums of the reward components (paper eq. 6) of lane changes that ended."""
+        """Per-episode sums of the reward components (paper eq. 6) of lane changes that ended.
+
+        A loop over Python lists: at the few agent rows of a step (~20 in 8 worlds) it costs a
+        fifth of a numpy version's fixed overhead per step. Returns after an abort (kind 1) are
+        trained on, not reported, so they are not summed."""
         ended = []
-        for i in range(len(rows["episode_id"])):
-            ep = int(rows["episode_id"][i])
+        columns = ("episode_id", "final", "kind", "r_acce", "r_rate", "r_time")
+        episode, final, kind, r_acce, r_rate, r_time = (rows[k].tolist() for k in columns)
+        for i, ep in enumerate(episode):
+            if kind[i] != 0:
+                continue
             sums = self._returns.setdefault(ep, [0.0, 0.0, 0.0, 0])
-            if not rows["final"][i]:
-                sums[0] += rows["r_acce"][i]
-                sums[1] += rows["r_rate"][i]
-                sums[2] += rows["r_time"][i]
+            if not final[i]:
+                sums[0] += r_acce[i]
+                sums[1] += r_rate[i]
+                sums[2] += r_time[i]
                 sums[3] += 1
                 continue
             acce, rate, time_, n = self._returns.pop(ep)
-            if rows["kind"][i] != 0:  # returns after an abort are trained on, not reported
-                continue
             ended.append(
                 EpisodeRecord(
                     total_reward=acce + rate + time_,

@@ -110,6 +110,12 @@ class OnlineConfig:
         0.05, "lane-change commands per eligible vehicle per second in the loop [1/s]", lo=0.0
     )
     warmup_s: float = param(40.0, "simulated time before the first step, road filling [s]", lo=0)
+    actor_process: bool = param(
+        True,
+        "run the simulator, its MCAP log and the transition pairing in a second process, in "
+        "lockstep with the trainer, so they overlap the gradient update (lcpipe.rl.actor); "
+        "false: everything in one process, in turn",
+    )
 
     def scenario_overrides(self) -> list[str]:
         """These values as dotted overrides of the scenario config."""

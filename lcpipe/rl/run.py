@@ -15,6 +15,7 @@ from typing import Any
 from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.transitions import expand_dataset_paths, load_transitions
+from lcpipe.rl.actor import ActorProcessSource
 from lcpipe.rl.config import TrainConfig
 from lcpipe.rl.diagnostics import overestimation_report
 from lcpipe.rl.online import OnlineSource
@@ -79,7 +80,8 @@ def train_online(
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "scenario.toml").write_text(config.to_toml(scenario))
-    with OnlineSource(scenario, cfg, run_dir) as source:
+    source_type = ActorProcessSource if cfg.online.actor_process else OnlineSource
+    with source_type(scenario, cfg, run_dir) as source:
         result = train(cfg, source, run_dir, resume=resume, on_log=on_log)
     counts = source.counts
     report: dict[str, Any] = {

@@ -21,10 +21,20 @@ def splitmix64(x: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def hash_uniform(seed: int, *keys: np.ndarray | int) -> np.ndarray:
-    """Uniforms in [0, 1) from a seed and integer keys (broadcast together; each key is one
-    SplitMix64 round, so pack small keys into one: ``(world << 32) | vehicle_id``)."""
-    h = splitmix64(np.atleast_1d(np.asarray(seed, dtype=np.uint64)))
+def seed_state(seed: int) -> np.ndarray:
+    """The hash state of a seed before any key: compute it once for many :func:`uniform_from`."""
+    return splitmix64(np.atleast_1d(np.asarray(seed, dtype=np.uint64)))
+
+
+def uniform_from(state: np.ndarray, *keys: np.ndarray | int) -> np.ndarray:
+    """Uniforms in [0, 1) from a :func:`seed_state` and integer keys (broadcast together; each
+    key is one SplitMix64 round, so pack small keys into one: ``(world << 32) | vehicle_id``)."""
+    h = state
     for key in keys:
         h = splitmix64(h ^ np.asarray(key, dtype=np.int64).astype(np.uint64))
     return (h >> np.uint64(11)).astype(np.float64) * 2.0**-53
+
+
+def hash_uniform(seed: int, *keys: np.ndarray | int) -> np.ndarray:
+    """Uniforms in [0, 1) from a seed and integer keys (see :func:`uniform_from`)."""
+    return uniform_from(seed_state(seed), *keys)

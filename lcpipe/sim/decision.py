@@ -15,11 +15,12 @@ from typing import Any
 import numpy as np
 
 from lcpipe.config import LaneChangeConfig
-from lcpipe.data.schemas import EventKind, LaneChangeStatus
-from lcpipe.hashing import hash_uniform
+from lcpipe.data.schemas import EventKind
+from lcpipe.hashing import uniform_from
+from lcpipe.sim.arrays import indices
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
-from lcpipe.sim.vehicles import Vehicles
+from lcpipe.sim.vehicles import LANE_KEEPING, WAITING_FOR_GAP, Vehicles
 
 DEPARTURE_ZONE_M = 50.0
 STREAM_COMMAND = 3  # lcpipe.hashing stream of the command draws (see world.py)
@@ -29,7 +30,7 @@ def issue_commands(
     veh: Vehicles,
     road: Road,
     index: LaneIndex,
-    seed: int,
+    seed_state: np.ndarray,
     step: int,
     cfg: LaneChangeConfig,
     dt_s: float,
@@ -39,8 +40,8 @@ def issue_commands(
     """Put newly commanded vehicles into WAITING with their target lane (in place)."""
     if road.n_lanes < 2:
         return
-    eligible = np.flatnonzero(
-        (veh.status == LaneChangeStatus.LANE_KEEPING)
+    eligible = indices(
+        (veh.status == LANE_KEEPING)
         & (veh.timer_s <= 0.0)
         & (veh.remove == 0)
         & (veh.s_m > DEPARTURE_ZONE_M)
@@ -52,7 +53,7 @@ def issue_commands(
     if cfg.decision == "random":
         p = 1.0 - np.exp(-cfg.command_rate_per_s * dt_s)
         vehicle_key = (veh.world[eligible] << 32) | veh.vehicle_id[eligible]
-        u = hash_uniform(seed, (STREAM_COMMAND << 40) | step, vehicle_key)
+        u = uniform_from(seed_state, (STREAM_COMMAND << 40) | step, vehicle_key)
         chosen = u < p
         left = u < 0.5 * p  # given u < p, u/p is again uniform: one draw picks the side too
     else:
@@ -68,7 +69,7 @@ def issue_commands(
     target = np.where(target >= road.n_lanes, lane - 1, target)
     target = np.where(target < 0, lane + 1, target)
     which, target = eligible[chosen], target[chosen]
-    veh.status[which] = LaneChangeStatus.WAITING_FOR_GAP
+    veh.status[which] = WAITING_FOR_GAP
     veh.origin_lane[which] = lane[chosen]
     veh.target_lane[which] = target
     veh.timer_s[which] = cfg.command_wait_s

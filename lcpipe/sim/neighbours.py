@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lcpipe.sim.arrays import clamp
+from lcpipe.sim.arrays import clamp, indices
 
 
 def footprint_lanes(
@@ -55,7 +55,7 @@ class LaneIndex:
     ) -> LaneIndex:
         span_m = road_length_m + 2000.0
         lo, hi = footprint_lanes(d_m, lane_width_m, vehicle_width_m, n_lanes)
-        straddling = np.flatnonzero(hi != lo)
+        straddling = indices(hi != lo)
         index = np.concatenate([np.arange(len(s_m)), straddling])
         lanes = np.concatenate([lo, hi[straddling]])
         keys = _key(world[index], lanes, s_m[index], n_lanes, span_m)

@@ -30,9 +30,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lcpipe.config import ScenarioConfig
-from lcpipe.data.schemas import EVENTS, AgentKind, EventKind, LaneChangeStatus
-from lcpipe.hashing import hash_uniform
-from lcpipe.sim.arrays import clamp
+from lcpipe.data.schemas import EVENTS, AgentKind, EventKind
+from lcpipe.hashing import seed_state, uniform_from
+from lcpipe.sim.arrays import clamp, indices
 from lcpipe.sim.controllers import Policy
 from lcpipe.sim.decision import issue_commands
 from lcpipe.sim.gap import gap_acceptable, gap_params
@@ -40,7 +40,13 @@ from lcpipe.sim.idm import idm_acceleration, idm_params
 from lcpipe.sim.kinematics import ballistic_step, lateral_step
 from lcpipe.sim.neighbours import LaneIndex, gap_to, value_of
 from lcpipe.sim.road import Road
-from lcpipe.sim.vehicles import Vehicles
+from lcpipe.sim.vehicles import (
+    CHANGING_LANES,
+    LANE_KEEPING,
+    RETURNING,
+    WAITING_FOR_GAP,
+    Vehicles,
+)
 
 #: Random streams (``lcpipe.hashing``): every draw is keyed by (seed, stream, world, ...), so a
 #: world's traffic depends on nothing outside it.
@@ -106,8 +112,9 @@ class Simulator:
         self._gap = gap_params(cfg.lane_change)
         first_departure_max_s = cfg.traffic.departure_interval_s[1]
         worlds, lanes = np.ogrid[: self.n_worlds, : cfg.road.n_lanes]
-        self.next_departure_s = first_departure_max_s * hash_uniform(
-            self.seed, STREAM_FIRST_DEPARTURE, (worlds << 8) | lanes
+        self._seed_state = seed_state(self.seed)
+        self.next_departure_s = first_departure_max_s * uniform_from(
+            self._seed_state, STREAM_FIRST_DEPARTURE, (worlds << 8) | lanes
         )
         self.departures = np.zeros((self.n_worlds, cfg.road.n_lanes), dtype=np.int64)
         self.next_vehicle_id = np.ones(self.n_worlds, dtype=np.int64)
@@ -146,7 +153,7 @@ class Simulator:
                 v,
                 road,
                 index,
-                self.seed,
+                self._seed_state,
                 self.step_count,
                 lc,
                 self.dt_s,
@@ -156,7 +163,7 @@ class Simulator:
         self._check_waiting(index)
 
         accel = self._longitudinal_accel(index)
-        agents = np.flatnonzero(v.is_agent & (v.remove == 0))
+        agents = indices(v.is_agent & (v.remove == 0))
         fields = self._agent_fields(agents, accel)
         yaw_accel = np.zeros(len(agents))
         if len(agents):
@@ -191,13 +198,13 @@ class Simulator:
             self.veh, self._arrivals = self.veh.extend(self._arrivals), None
         v = self.veh
         left = v.s_m >= self.road.length_m
-        running = np.flatnonzero(left & v.is_agent & (v.remove == 0))
+        running = indices(left & v.is_agent & (v.remove == 0))
         if len(running):
             # Removed before this step's acceleration exists: the final row keeps the last one.
             rows = self._finish(running, "truncated")
             rows["accel_mps2"] = v.accel_mps2[running]
             self._pending_final.append((None, rows))
-        self._events.add(EventKind.LEFT, v, np.flatnonzero(left))
+        self._events.add(EventKind.LEFT, v, indices(left))
         order = np.arange(len(v))
         if self._index is not None:  # vehicles added since the last sort go last
             built = len(self._index.primary_position)
@@ -227,7 +234,7 @@ class Simulator:
         for me, other in ((follower, leader), (leader, follower)):
             self._events.add(EventKind.COLLISION, v, me, other_vehicle_id=v.vehicle_id[other])
         road_width_m = self.road.n_lanes * self.road.lane_width_m
-        off_road = np.flatnonzero(((v.d_m < 0.0) | (v.d_m > road_width_m)) & ~collided)
+        off_road = indices(((v.d_m < 0.0) | (v.d_m > road_width_m)) & ~collided)
         self._events.add(EventKind.COLLISION, v, off_road)
         collided[off_road] = True
         v.remove[collided] = 1
@@ -238,7 +245,7 @@ class Simulator:
     def _end_manoeuvres(self, index: LaneIndex, collided: np.ndarray, close: bool) -> None:
         v = self.veh
         lc = self.cfg.lane_change
-        agents = np.flatnonzero(v.is_agent)
+        agents = indices(v.is_agent)
         if len(agents) == 0:
             return
         s, speed = v.s_m[agents], v.speed_mps[agents]
@@ -257,9 +264,7 @@ class Simulator:
         if close:
             timed_out = running
         else:
-            changing = np.flatnonzero(
-                running & (v.status[agents] == LaneChangeStatus.CHANGING_LANES)
-            )
+            changing = indices(running & (v.status[agents] == CHANGING_LANES))
             aborted[changing[~self._gap_ok(index, agents[changing])]] = True
             timed_out = running & ~aborted & (elapsed_s >= lc.max_duration_s - 1e-9)
         for mask, outcome in (
@@ -302,13 +307,13 @@ class Simulator:
         if outcome == "aborted":
             return rows
         if outcome == "collided":
-            v.status[which] = LaneChangeStatus.LANE_KEEPING
+            v.status[which] = LANE_KEEPING
             v.episode_id[which] = 0
             return rows
         lane = v.target_lane[which] if outcome == "terminated" else self.road.lane_of(v.d_m[which])
         v.d_m[which] = self.road.lane_center_m(lane)
         v.heading_rad[which] = 0.0
-        v.status[which] = LaneChangeStatus.LANE_KEEPING
+        v.status[which] = LANE_KEEPING
         v.target_lane[which] = lane
         v.origin_lane[which] = lane
         v.episode_id[which] = 0
@@ -318,16 +323,14 @@ class Simulator:
     def _start_episodes(self, which: np.ndarray, target_lane: np.ndarray, kind: AgentKind) -> None:
         v = self.veh
         n = len(which)
+        if n == 0:
+            return
         origin = (
             self.road.lane_of(v.d_m[which])
             if kind == AgentKind.LANE_CHANGE
             else v.target_lane[which]
         )
-        v.status[which] = (
-            LaneChangeStatus.CHANGING_LANES
-            if kind == AgentKind.LANE_CHANGE
-            else LaneChangeStatus.RETURNING
-        )
+        v.status[which] = CHANGING_LANES if kind == AgentKind.LANE_CHANGE else RETURNING
         v.origin_lane[which] = origin
         v.target_lane[which] = target_lane
         v.episode_id[which] = np.arange(self.next_episode_id, self.next_episode_id + n)
@@ -357,7 +360,7 @@ class Simulator:
 
     def _check_waiting(self, index: LaneIndex) -> None:
         v = self.veh
-        waiting = np.flatnonzero((v.status == LaneChangeStatus.WAITING_FOR_GAP) & (v.remove == 0))
+        waiting = indices((v.status == WAITING_FOR_GAP) & (v.remove == 0))
         if len(waiting) == 0:
             return
         room = v.s_m[waiting] < self.road.length_m - self.cfg.lane_change.road_end_margin_m
@@ -371,7 +374,7 @@ class Simulator:
         v.timer_s[rejected] -= self.dt_s
         expired = rejected[v.timer_s[rejected] <= 0.0]
         self._events.add(EventKind.COMMAND_EXPIRED, v, expired)
-        v.status[expired] = LaneChangeStatus.LANE_KEEPING
+        v.status[expired] = LANE_KEEPING
         v.target_lane[expired] = v.origin_lane[expired]
         v.timer_s[expired] = self.cfg.lane_change.cooldown_s
 
@@ -386,7 +389,7 @@ class Simulator:
         n = len(v)
         lead = index.primary_leader()
         follower = np.arange(n)
-        changers = np.flatnonzero(v.is_agent)
+        changers = indices(v.is_agent)
         m = len(changers)
         if m:
             lanes = np.concatenate([v.origin_lane[changers], v.target_lane[changers]])
@@ -500,7 +503,7 @@ class Simulator:
         v.s_m += ds
         v.speed_mps[:] = speed_new
         v.accel_mps2[:] = accel
-        v.timer_s[v.status == LaneChangeStatus.LANE_KEEPING] -= dt
+        v.timer_s[v.status == LANE_KEEPING] -= dt
 
     def _rewards(self, agents: np.ndarray, yaw_accel: np.ndarray) -> dict[str, np.ndarray]:
         """Paper eqs. (3)–(5) on the post-step state: r_acce = −w·|a_yaw|, r_rate = −w·|ω|,
@@ -541,11 +544,12 @@ class Simulator:
             return
         count = self.departures[due_world, due_lane]
         self.departures[due_world, due_lane] += 1
+        # substreams 0, 1, 2: desired speed, initial speed, time to the next departure
+        substream = (STREAM_DEPARTURE << 8) | np.arange(3)[:, np.newaxis]
+        u = uniform_from(self._seed_state, substream, (due_world << 40) | (due_lane << 32) | count)
 
         def draw(substream: int, bounds: tuple[float, float]) -> np.ndarray:
-            key = (due_world << 40) | (due_lane << 32) | count
-            u = hash_uniform(self.seed, (STREAM_DEPARTURE << 8) | substream, key)
-            return bounds[0] + (bounds[1] - bounds[0]) * u
+            return bounds[0] + (bounds[1] - bounds[0]) * u[substream]
 
         v0 = draw(0, tr.desired_speed_kmh) / 3.6
         speed0 = np.minimum(np.minimum(draw(1, tr.initial_speed_kmh) / 3.6, v0), safe_speed)
@@ -583,7 +587,7 @@ class Simulator:
         n = len(world)
         rank = np.arange(n) - np.searchsorted(world, world)
         ids = self.next_vehicle_id[world] + rank
-        np.add.at(self.next_vehicle_id, world, 1)
+        self.next_vehicle_id += np.bincount(world, minlength=self.n_worlds)
         new = Vehicles.new(
             n,
             world=world,
@@ -601,8 +605,8 @@ class Simulator:
     def command(self, world: int, vehicle_id: int, target_lane: int) -> None:
         """Command one vehicle to change to ``target_lane`` (as the decision module would)."""
         v = self.veh
-        (which,) = np.flatnonzero((v.world == world) & (v.vehicle_id == vehicle_id))
-        v.status[which] = LaneChangeStatus.WAITING_FOR_GAP
+        (which,) = indices((v.world == world) & (v.vehicle_id == vehicle_id))
+        v.status[which] = WAITING_FOR_GAP
         v.origin_lane[which] = v.target_lane[which]
         v.target_lane[which] = target_lane
         v.timer_s[which] = self.cfg.lane_change.command_wait_s

@@ -48,6 +48,7 @@ MODEL_FILE = "model.safetensors"
 STATE_FILE = "train_state.safetensors"
 META_FILE = "meta.json"
 LAST = "last"
+BEST = "best"  # online runs: see lcpipe.rl.selection
 
 
 def step_dir_name(step: int) -> str:
@@ -115,21 +116,27 @@ def save_checkpoint(
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
-    last_tmp = checkpoints_dir / f".{LAST}.tmp"
-    last_tmp.write_text(final.name + "\n")
-    os.replace(last_tmp, checkpoints_dir / LAST)
+    write_pointer(final, LAST)
     return final
 
 
+def write_pointer(step_dir: Path, name: str) -> None:
+    """Point ``checkpoints/<name>`` (``last``, ``best``) at ``step_dir``, atomically."""
+    tmp = step_dir.parent / f".{name}.tmp"
+    tmp.write_text(step_dir.name + "\n")
+    os.replace(tmp, step_dir.parent / name)
+
+
 def resolve_checkpoint(path: Path) -> Path:
-    """The step folder meant by a step folder, a ``checkpoints/`` folder or a run folder."""
+    """The step folder meant by a step folder, a pointer file (``checkpoints/last``,
+    ``checkpoints/best``), a ``checkpoints/`` folder or a run folder (both: ``last``)."""
     path = Path(path)
     if (path / META_FILE).is_file():
         return path
-    for folder in (path, path / "checkpoints"):
-        pointer = folder / LAST
+    pointers = [path] if path.name in (LAST, BEST) else [path / LAST, path / "checkpoints" / LAST]
+    for pointer in pointers:
         if pointer.is_file():
-            target = folder / pointer.read_text().strip()
+            target = pointer.parent / pointer.read_text().strip()
             if not (target / META_FILE).is_file():
                 raise CheckpointError(f"{pointer}: points at {target.name}, which is incomplete")
             return target

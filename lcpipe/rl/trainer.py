@@ -50,6 +50,7 @@ from lcpipe.rl.optim import FlatAdam, flatten_parameters, learning_rate
 from lcpipe.rl.policy import ExplorationPolicy
 from lcpipe.rl.qnet import QNetwork
 from lcpipe.rl.replay import ReplayBuffer
+from lcpipe.rl.selection import BestCheckpoint
 from lcpipe.rl.source import TransitionSource
 
 CHECKPOINTS = "checkpoints"
@@ -93,7 +94,8 @@ def train(
     """Train (or, with ``resume``, continue) a quadratic-Q agent on ``source`` in ``run_dir``.
 
     Writes ``run_dir/config.toml``, ``run_dir/metrics.jsonl`` and checkpoints under
-    ``run_dir/checkpoints/``. Raises :class:`TrainingError` on a non-finite loss (the last good
+    ``run_dir/checkpoints/`` (with the ``last`` pointer, and online the ``best`` one of
+    :mod:`lcpipe.rl.selection`). Raises :class:`TrainingError` on a non-finite loss (the last good
     checkpoint stays in place), :class:`CheckpointError` when resuming with a changed config or
     starting over a run that already has checkpoints.
 
@@ -164,6 +166,8 @@ def _train(
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CONFIG_FILE).write_text(to_toml(cfg))
 
+    best = BestCheckpoint(ckpt_dir)
+
     def checkpoint(step: int) -> Path:
         if not torch.isfinite(flat).all():
             raise TrainingError(
@@ -175,15 +179,23 @@ def _train(
             "replay": buffer.rng.bit_generator.state,
             "exploration": policy.rng.bit_generator.state,
         }
-        return save_checkpoint(
+        score = best.interval_score()
+        step_dir = save_checkpoint(
             ckpt_dir,
             step,
             cfg,
             model,
             train_state=state,
             dataset_ids=source.dataset_ids,
-            extra_meta={"rng": rng, "buffer_size": len(buffer), "buffer_added": buffer.added},
+            extra_meta={
+                "rng": rng,
+                "buffer_size": len(buffer),
+                "buffer_added": buffer.added,
+                "selection": score,
+            },
         )
+        best.saved(step_dir, score)
+        return step_dir
 
     # --- the loop -----------------------------------------------------------------------------
     sums = {"td_loss": 0.0, "bc_loss": 0.0, "grad_norm": 0.0}
@@ -195,6 +207,7 @@ def _train(
             policy.step = step
             for episode in source.step(buffer, policy):
                 log.episode(step, episode)
+                best.record(episode.outcome)
 
             # 2. TD update on a uniform replay minibatch
             optimizer.lr = learning_rate(cfg.optim, step, cfg.steps)

@@ -61,6 +61,7 @@ def test_short_online_run_beats_a_random_policy_on_the_same_seeds(tmp_path):
     assert len(manifest.shards) == 1 and manifest.shards[0].steps > 1500
     episodes = read_metrics(tmp_path / "run" / "metrics.jsonl", kind="episode")
     assert len(episodes) > 20
+    assert "completed in training" in report["best checkpoint"]
     learned = LearnedPolicy.from_checkpoint(tmp_path / "run")
     a_max = scenario.lane_change.yaw_accel_max_radps2
     r_learned = mean_step_reward(scenario, learned)

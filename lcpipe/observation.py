@@ -79,4 +79,10 @@ def build_observation(fields: Mapping[str, np.ndarray], spec: str) -> np.ndarray
     missing = [n for n in names if n not in fields]
     if missing:
         raise ConfigError(f"observation spec {spec!r} needs fields not present: {missing}")
-    return np.stack([np.asarray(fields[n], dtype=np.float32) for n in names], axis=1)
+    rows = len(fields[names[0]])
+    obs = np.empty((rows, len(names)), dtype=np.float32)
+    for column, name in zip(obs.T, names, strict=True):
+        if len(fields[name]) != rows:
+            raise ValueError(f"field {name!r} has {len(fields[name])} rows, {names[0]!r} {rows}")
+        column[:] = fields[name]
+    return obs

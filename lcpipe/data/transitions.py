@@ -89,14 +89,16 @@ def pair_rows(
     # integers) already orders each episode by step; other orders fall back to a full lexsort.
     order = np.argsort(episode, kind="stable")
     ep, k = episode[order], step_index[order]
-    if np.any((ep[1:] == ep[:-1]) & (k[1:] <= k[:-1])):
+    same_episode = ep[1:] == ep[:-1]
+    if (same_episode & (k[1:] <= k[:-1])).any():
         order = np.lexsort((step_index, episode))
         ep, k = episode[order], step_index[order]
+        same_episode = ep[1:] == ep[:-1]
     final = columns["final"]
     final_sorted = final[order]
     has_next = np.zeros(len(order), dtype=bool)
-    has_next[:-1] = (ep[1:] == ep[:-1]) & (k[1:] == k[:-1] + 1)
-    i = np.flatnonzero(~final_sorted & has_next)
+    has_next[:-1] = same_episode & (k[1:] == k[:-1] + 1)
+    i = (~final_sorted & has_next).nonzero()[0]
     row, nxt = order[i], order[i + 1]  # each action row and its successor
     action, obs = columns["action"][row], columns["obs"]
     next_final = final[nxt]
@@ -115,7 +117,8 @@ def pair_rows(
         "episode_id": ep[i],
     }
     waiting = order[~final_sorted & ~has_next]
-    return transitions, np.sort(waiting)
+    waiting.sort()
+    return transitions, waiting
 
 
 def concat_transitions(blocks: Sequence[Mapping[str, np.ndarray]], obs_dim: int) -> dict:

@@ -163,8 +163,10 @@ class Simulator:
         self._check_waiting(index)
 
         accel = self._longitudinal_accel(index)
+        traffic = self._traffic_fields(accel)
         agents = indices(v.is_agent & (v.remove == 0))
-        fields = self._agent_fields(agents, accel)
+        pose = tuple(traffic[k][agents] for k in ("x_m", "y_m", "yaw_rad"))
+        fields = self._agent_fields(agents, accel, pose)
         yaw_accel = np.zeros(len(agents))
         if len(agents):
             yaw_accel = clamp(
@@ -172,7 +174,6 @@ class Simulator:
                 -lc.yaw_accel_max_radps2,
                 lc.yaw_accel_max_radps2,
             )
-        traffic = self._traffic_fields(accel)
         final_rows = self._take_final_rows(accel)
 
         self._integrate(accel, agents, yaw_accel)
@@ -410,36 +411,43 @@ class Simulator:
 
     # -- records ------------------------------------------------------------------------------
 
-    def _agent_fields(self, which: np.ndarray, accel: np.ndarray | None) -> dict[str, np.ndarray]:
-        """Raw agent fields (``lcpipe.observation.AGENT_STATE_FIELDS``) of vehicles ``which``."""
-        v = self.veh
-        s, d, heading = v.s_m[which], v.d_m[which], v.heading_rad[which]
-        x, y, yaw = self.road.to_world(s, d, heading)
-        target = v.target_lane[which]
+    def _agent_fields(
+        self,
+        which: np.ndarray,
+        accel: np.ndarray | None,
+        pose: tuple[np.ndarray, ...] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Raw agent fields (``lcpipe.observation.AGENT_STATE_FIELDS``) of vehicles ``which``;
+        ``pose`` is their world (x, y, yaw) when already computed (the traffic rows')."""
+        a = self.veh.take(which)  # a copy: the fields are views of its two arrays
         n = len(which)
+        x, y, yaw = pose if pose is not None else self.road.to_world(a.s_m, a.d_m, a.heading_rad)
+        steps = self.step_count - a.episode_start_step
+        lane_width_m = np.empty(n)
+        lane_width_m.fill(self.road.lane_width_m)
         return {
-            "world": v.world[which],
-            "vehicle_id": v.vehicle_id[which],
-            "episode_id": v.episode_id[which],
-            "step_index": self.step_count - v.episode_start_step[which],
-            "kind": v.episode_kind[which],
+            "world": a.world,
+            "vehicle_id": a.vehicle_id,
+            "episode_id": a.episode_id,
+            "step_index": steps,
+            "kind": a.episode_kind,
             "final": np.zeros(n, dtype=bool),
-            "speed_mps": v.speed_mps[which],
+            "speed_mps": a.speed_mps,
             "accel_mps2": accel[which] if accel is not None else np.zeros(n),
             "x_m": x,
             "y_m": y,
-            "s_m": s,
-            "d_m": d,
-            "heading_rad": heading,
+            "s_m": a.s_m,
+            "d_m": a.d_m,
+            "heading_rad": a.heading_rad,
             "yaw_rad": yaw,
-            "yaw_rate_radps": v.yaw_rate_radps[which],
-            "target_lane": target,
-            "origin_lane": v.origin_lane[which],
-            "lane_width_m": np.full(n, self.road.lane_width_m),
-            "curvature_1pm": self.road.curvature_1pm(s),
-            "lateral_deviation_m": self.road.lane_center_m(target) - d,
-            "initial_lateral_deviation_m": v.initial_deviation_m[which],
-            "elapsed_s": (self.step_count - v.episode_start_step[which]) * self.dt_s,
+            "yaw_rate_radps": a.yaw_rate_radps,
+            "target_lane": a.target_lane,
+            "origin_lane": a.origin_lane,
+            "lane_width_m": lane_width_m,
+            "curvature_1pm": self.road.curvature_1pm(a.s_m),
+            "lateral_deviation_m": self.road.lane_center_m(a.target_lane) - a.d_m,
+            "initial_lateral_deviation_m": a.initial_deviation_m,
+            "elapsed_s": steps * self.dt_s,
         }
 
     def _take_final_rows(self, accel: np.ndarray) -> list[dict[str, np.ndarray]]:
@@ -455,25 +463,26 @@ class Simulator:
         return out
 
     def _traffic_fields(self, accel: np.ndarray) -> dict[str, np.ndarray]:
-        v = self.veh
+        # A copy (views of its two arrays): the record must not alias state arrays that the
+        # integration updates in place.
+        v = Vehicles(self.veh.floats.copy(), self.veh.ints.copy())
         x, y, yaw = self.road.to_world(v.s_m, v.d_m, v.heading_rad)
-        # Copies: the record must not alias state arrays that the integration updates in place.
         return {
-            "world": v.world.copy(),
-            "vehicle_id": v.vehicle_id.copy(),
+            "world": v.world,
+            "vehicle_id": v.vehicle_id,
             "lane": self.road.lane_of(v.d_m),
-            "target_lane": v.target_lane.copy(),
-            "lc_status": v.status.copy(),
-            "s_m": v.s_m.copy(),
-            "d_m": v.d_m.copy(),
+            "target_lane": v.target_lane,
+            "lc_status": v.status,
+            "s_m": v.s_m,
+            "d_m": v.d_m,
             "x_m": x,
             "y_m": y,
             "yaw_rad": yaw,
-            "heading_rad": v.heading_rad.copy(),
-            "speed_mps": v.speed_mps.copy(),
+            "heading_rad": v.heading_rad,
+            "speed_mps": v.speed_mps,
             "accel_mps2": accel,
-            "yaw_rate_radps": v.yaw_rate_radps.copy(),
-            "desired_speed_mps": v.desired_speed_mps.copy(),
+            "yaw_rate_radps": v.yaw_rate_radps,
+            "desired_speed_mps": v.desired_speed_mps,
         }
 
     # -- H. integration and rewards ------------------------------------------------------------

@@ -84,6 +84,8 @@ class ShardCounts:
         self.vehicle_steps += len(record.traffic["s_m"])
         agents = record.agents
         self.agent_rows += len(agents["final"])
+        if not agents["final"].any():  # most steps: no episode ended
+            return
         ended = agents["final"] & (agents["kind"] == 0)
         if ended.any():
             flags = classify_outcomes(

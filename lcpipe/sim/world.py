@@ -90,6 +90,8 @@ class _EventBuffer:
 
     def take(self) -> dict[str, np.ndarray]:
         blocks, self.blocks = self.blocks, []
+        if len(blocks) == 1:
+            return {k: blocks[0][k] for k in EVENTS.column_names}
         return {
             k: np.concatenate([b[k] for b in blocks]) if blocks else np.zeros(0, dtype=np.int64)
             for k in EVENTS.column_names

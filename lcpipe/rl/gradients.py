@@ -90,6 +90,7 @@ class NetArrays:
         }
         self.head_sizes = self.p["block_mask"].sum(axis=1).astype(np.int64)  # hidden units
         self._work: dict[str, Array] = {}
+        self._zeros: dict[tuple[int, ...], Array] = {}
 
     def work(self, name: str, shape: tuple[int, ...], dtype: type = np.float32) -> Array:
         """A reusable array (contents undefined) of ``shape``, one per ``name``."""
@@ -123,8 +124,9 @@ class NetArrays:
         takes a path ~5× slower here)."""
         if self.activation != "relu":
             return _ACTIVATIONS[self.activation][0](z)
-        zeros = self.work(f"zeros{z.shape}", z.shape)
-        zeros.fill(0.0)
+        zeros = self._zeros.get(z.shape)
+        if zeros is None:
+            zeros = self._zeros[z.shape] = np.zeros(z.shape, np.float32)
         return np.maximum(z, zeros, out=self.work(f"h{z.shape}", z.shape))
 
     def activate_backward(self, d_h: Array, z: Array, h: Array) -> Array:

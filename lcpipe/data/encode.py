@@ -13,6 +13,7 @@ message's tags is the reader's job (:mod:`lcpipe.data.reader`).
 
 from __future__ import annotations
 
+import functools
 import struct
 from collections.abc import Mapping
 
@@ -23,10 +24,16 @@ from lcpipe.errors import DataFormatError
 from .schemas import FieldSpec, MessageSpec
 
 _U7 = np.uint64(7)
+_LOW7 = np.uint64(0x7F)
+_CONTINUE_SHIFT = np.uint8(7)
+#: Bit offsets 7k of the groups k of a varint, by number of groups (a uint64 has at most 10).
+_GROUP_SHIFTS = [7 * np.arange(groups, dtype=np.uint64) for groups in range(11)]
 
 
+@functools.lru_cache(maxsize=4096)
 def varint_bytes(value: int) -> bytes:
-    """The varint encoding of one non-negative integer (tags, lengths, scalars)."""
+    """The varint encoding of one non-negative integer (tags, lengths, scalars); cached, as the
+    same lengths recur at every step."""
     if value < 0x80:
         return bytes((value,))
     out = bytearray()
@@ -66,10 +73,10 @@ def encode_varint_rows(values: np.ndarray) -> list[bytes]:
     """Varint-encode each row of a 2-d unsigned array into a byte string of its own, in one pass
     over all rows (the payloads of a message's varint columns).
 
-    Column k of an (values, groups) byte table holds bits 7k..7k+6 of each value, with the
-    continuation bit set when higher bits remain; a value uses its columns up to and including the
-    first without a continuation bit, so the boolean mask "column 0, or the previous column
-    continues" selects the bytes in order, and its row sums are the encoded lengths.
+    Column k of a (values, groups) table holds bits 7k..7k+6 of each value. A value is encoded
+    by its column 0 and every column k whose value >> 7k is non-zero, each but the last with the
+    continuation bit (set when value >> 7(k+1) is non-zero), so the mask of those columns
+    selects the bytes in order.
     """
     rows, n = values.shape
     if values.size == 0:
@@ -78,24 +85,14 @@ def encode_varint_rows(values: np.ndarray) -> list[bytes]:
     if vmax < 0x80:  # one byte per value
         data = values.astype(np.uint8).tobytes()
         return [data[i : i + n] for i in range(0, rows * n, n)]
-    v = values.ravel()
     groups = (vmax.bit_length() + 6) // 7
-    table = np.empty((v.size, groups), np.uint8)
-    seven = v.dtype.type(7)
-    low = v.dtype.type(0x7F)
-    rest = v
-    for k in range(groups):
-        nxt = rest >> seven
-        col = (rest & low).astype(np.uint8)
-        if k < groups - 1:
-            col |= (nxt != 0).view(np.uint8) << np.uint8(7)
-        table[:, k] = col
-        rest = nxt
-    mask = np.empty((v.size, groups), np.bool_)
-    mask[:, 0] = True
-    mask[:, 1:] = table[:, :-1] >= 0x80
-    data = table[mask].tobytes()
-    ends = np.cumsum(mask.reshape(rows, n * groups).sum(axis=1)).tolist()
+    shifted = values.reshape(-1, 1) >> _GROUP_SHIFTS[groups]
+    used = shifted != 0
+    used[:, 0] = True
+    table = (shifted & _LOW7).astype(np.uint8)
+    table[:, :-1] |= used[:, 1:].view(np.uint8) << _CONTINUE_SHIFT
+    data = table[used].tobytes()
+    ends = np.cumsum(used.ravel())[n * groups - 1 :: n * groups].tolist()
     return [data[start:end] for start, end in zip([0, *ends[:-1]], ends, strict=True)]
 
 

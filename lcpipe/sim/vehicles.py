@@ -45,14 +45,26 @@ INT_FIELDS = (
 class Vehicles:
     """Per-vehicle arrays of all worlds, packed as one float64 and one int64 2-d array (a row per
     field) so that selecting or appending vehicles is two numpy calls, not one per field. Each
-    field is a view (``veh.s_m``), writable in place. Lateral fields are Frenet: ``d`` from the
-    right road edge, ``heading`` relative to the lane direction."""
+    field is a view (``veh.s_m``) of its row, made once when the state is built (an attribute
+    read, not a property call, in the hot path), and writable in place. Lateral fields are
+    Frenet: ``d`` from the right road edge, ``heading`` relative to the lane direction."""
 
-    __slots__ = ("floats", "ints")
+    __slots__ = ("floats", "ints", *FLOAT_FIELDS, *INT_FIELDS)
 
     def __init__(self, floats: np.ndarray, ints: np.ndarray) -> None:
-        self.floats = floats
-        self.ints = ints
+        init = object.__setattr__
+        init(self, "floats", floats)
+        init(self, "ints", ints)
+        for name, row in zip(FLOAT_FIELDS, floats, strict=True):
+            init(self, name, row)
+        for name, row in zip(INT_FIELDS, ints, strict=True):
+            init(self, name, row)
+
+    def __setattr__(self, name: str, value: np.ndarray) -> None:
+        """Assigning a field writes its row in place (``veh.s_m = x``, ``veh.s_m += ds``)."""
+        row = getattr(self, name)
+        if value is not row:
+            row[...] = value
 
     @classmethod
     def empty(cls) -> Vehicles:
@@ -84,21 +96,3 @@ class Vehicles:
     def is_agent(self) -> np.ndarray:
         """Vehicles under lateral control (changing lanes or returning)."""
         return self.status >= CHANGING_LANES
-
-
-def _row(table: str, i: int) -> property:
-    """A field as a view of its row; assigning (``veh.s_m += ds``) writes the row in place."""
-
-    def get(self: Vehicles) -> np.ndarray:
-        return getattr(self, table)[i]
-
-    def set_(self: Vehicles, value: np.ndarray) -> None:
-        getattr(self, table)[i] = value
-
-    return property(get, set_)
-
-
-for _i, _name in enumerate(FLOAT_FIELDS):
-    setattr(Vehicles, _name, _row("floats", _i))
-for _i, _name in enumerate(INT_FIELDS):
-    setattr(Vehicles, _name, _row("ints", _i))

@@ -190,3 +190,14 @@ def test_all_checkpoints_of_a_run_give_a_learning_curve(trained, tmp_path):
     assert result.exit_code == 0, result.output
     curve = (out / "learning_curve.md").read_text()
     assert "run@20" in curve and "run@40" in curve
+
+
+def test_a_pointer_file_names_its_checkpoint_and_duplicates_are_evaluated_once(trained):
+    from lcpipe.eval.evaluate import resolve_policies
+
+    _, run = trained
+    policies = resolve_policies([run, run / "checkpoints" / "last"], [])
+    assert [p.label for p in policies] == ["run@40"]
+    (run / "checkpoints" / "best").write_text("step_0000000020\n")
+    policies = resolve_policies([run, run / "checkpoints" / "best"], [])
+    assert [p.label for p in policies] == ["run@40", "run@20"]

@@ -58,7 +58,9 @@ def resolve_policies(
 ) -> list[EvalPolicy]:
     """Policies for run folders / checkpoint folders and baseline names.
 
-    A run folder means its ``last`` checkpoint, or every checkpoint with ``all_checkpoints``."""
+    A run folder means its ``last`` checkpoint, or every checkpoint with ``all_checkpoints``; a
+    pointer file (``runs/<name>/checkpoints/best``) the checkpoint it names. A checkpoint named
+    twice is evaluated once."""
     policies: list[EvalPolicy] = []
     for target in targets:
         from lcpipe.rl.checkpoint import load_checkpoint, resolve_checkpoint
@@ -71,6 +73,8 @@ def resolve_policies(
         else:
             steps = [resolve_checkpoint(target)]
         for step_dir in steps:
+            if any(p.checkpoint == step_dir for p in policies):
+                continue  # named twice (e.g. a run's `last` and `best` are the same step)
             ckpt = load_checkpoint(step_dir)  # fails early, one line, on a bad checkpoint
             name = (run or step_dir.parent.parent).name
             policies.append(

@@ -20,8 +20,8 @@ def footprint_lanes(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The lowest and highest lane a footprint of the given width touches (heading ignored)."""
     half = 0.5 * vehicle_width_m
-    lo = clamp(np.floor((d_m - half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
-    hi = clamp(np.floor((d_m + half) / lane_width_m), 0, n_lanes - 1).astype(np.int64)
+    edges_m = d_m + np.array([[-half], [half]])  # right and left edge of each footprint
+    lo, hi = clamp(np.floor(edges_m / lane_width_m), 0, n_lanes - 1).astype(np.int64)
     return lo, hi
 
 
@@ -65,10 +65,8 @@ class LaneIndex:
         position = np.empty(len(order), dtype=np.int64)
         position[order] = np.arange(len(order))
         keys = keys[order]
-        group = np.full(len(order) + 2, -1, dtype=np.int64)
-        group[1:-1] = np.floor(keys / span_m)
-        padded_vehicle = np.full(len(order) + 2, -1, dtype=np.int64)
-        padded_vehicle[1:-1] = index[order]
+        group = _padded(np.floor(keys / span_m))
+        padded_vehicle = _padded(index[order])
         return cls(
             keys, padded_vehicle[1:-1], position[: len(s_m)], n_lanes, span_m, group, padded_vehicle
         )
@@ -115,6 +113,14 @@ class LaneIndex:
         return np.where(
             self.group[padded_position] == group, self.padded_vehicle[padded_position], -1
         )
+
+
+def _padded(values: np.ndarray) -> np.ndarray:
+    """``values`` as int64 between two sentinels -1."""
+    out = np.empty(len(values) + 2, dtype=np.int64)
+    out[0] = out[-1] = -1
+    out[1:-1] = values
+    return out
 
 
 def _key(

@@ -208,12 +208,14 @@ class Simulator:
             rows["accel_mps2"] = v.accel_mps2[running]
             self._pending_final.append((None, rows))
         self._events.add(EventKind.LEFT, v, indices(left))
-        order = np.arange(len(v))
-        if self._index is not None:  # vehicles added since the last sort go last
-            built = len(self._index.primary_position)
-            order = np.concatenate([self._index.primary_order(), order[built:]])
+        if self._index is None:
+            order = np.arange(len(v))
+        else:  # vehicles added since the last sort go last
+            order = self._index.primary_order()
+            if len(order) < len(v):
+                order = np.concatenate([order, np.arange(len(order), len(v))])
         keep = ~(left | (v.remove != 0))
-        self.veh = v.take(order[keep[order]])
+        self.veh = v.take(order if keep.all() else order[keep[order]])
 
     # -- C. collisions ------------------------------------------------------------------------
 

@@ -89,14 +89,14 @@ class NetArrays:
             name: t.grad.numpy() for name, t in model.named_parameters() if t.grad is not None
         }
         self.head_sizes = self.p["block_mask"].sum(axis=1).astype(np.int64)  # hidden units
-        self._work: dict[str, Array] = {}
+        self._work: dict[tuple[str, tuple[int, ...]], Array] = {}
         self._zeros: dict[tuple[int, ...], Array] = {}
 
     def work(self, name: str, shape: tuple[int, ...], dtype: type = np.float32) -> Array:
-        """A reusable array (contents undefined) of ``shape``, one per ``name``."""
-        buf = self._work.get(name)
-        if buf is None or buf.shape != shape:
-            buf = self._work[name] = np.empty(shape, dtype)
+        """A reusable array (contents undefined), one per ``name`` and ``shape``."""
+        buf = self._work.get((name, shape))
+        if buf is None:
+            buf = self._work[name, shape] = np.empty(shape, dtype)
         return buf
 
     def hidden(
@@ -109,14 +109,14 @@ class NetArrays:
         rows = [p["w1"][:, units], p["b1"][None, units]]
         if terminal is not None:
             rows.append(p["w1_terminal"][None, :])
-        x1 = self.work(f"x1{len(rows)}", (n, d + len(rows) - 1))
+        x1 = self.work("x1", (n, d + len(rows) - 1))
         np.subtract(obs, p["obs_mean"], out=x1[:, :d])
         np.divide(x1[:, :d], p["obs_std"], out=x1[:, :d])
         x1[:, d] = 1.0
         if terminal is not None:
             x1[:, d + 1] = terminal
         width = units.stop - units.start if units.stop is not None else p["w1"].shape[1]
-        z = np.matmul(x1, np.concatenate(rows), out=self.work(f"z{width}", (n, width)))
+        z = np.matmul(x1, np.concatenate(rows), out=self.work("z", (n, width)))
         return x1, z, self.activate(z)
 
     def activate(self, z: Array) -> Array:
@@ -127,7 +127,7 @@ class NetArrays:
         zeros = self._zeros.get(z.shape)
         if zeros is None:
             zeros = self._zeros[z.shape] = np.zeros(z.shape, np.float32)
-        return np.maximum(z, zeros, out=self.work(f"h{z.shape}", z.shape))
+        return np.maximum(z, zeros, out=self.work("h", z.shape))
 
     def activate_backward(self, d_h: Array, z: Array, h: Array) -> Array:
         """dL/dz from dL/dh (overwritten in place)."""
@@ -135,6 +135,29 @@ class NetArrays:
             return _ACTIVATIONS[self.activation][1](d_h, z, h)
         positive = np.greater(h, 0.0, out=self.work("positive", h.shape, bool))
         return np.multiply(d_h, positive, out=d_h)
+
+
+def _b_head(
+    o_pre: Array, o_beta: Array, o_max: Array, a_max_cfg: float
+) -> tuple[Array, Array, Array, Array, Array]:
+    """B = a_max·tanh(a_pre·β/a_max) from the B nets' outputs (QNetwork._b_head, eq. 8 read as
+    a bound), with the intermediates the backward pass needs: (B, sigmoid(o_max), β, u, t)."""
+    lo = a_max_cfg * A_MAX_FLOOR
+    s_max = _sigmoid(o_max)
+    a_max = s_max * (a_max_cfg - lo) + lo
+    beta = _softplus(o_beta)
+    u = o_pre * beta / a_max
+    t = np.tanh(u)
+    return a_max * t, s_max, beta, u, t
+
+
+def greedy_actions(net: NetArrays, obs: Array) -> Array:
+    """argmax_a Q(s, a) = B(s) [rad/s^2] for raw observations (QNetwork.greedy, in numpy)."""
+    p, b = net.p, net.model.b_units
+    _, _, h = net.hidden(obs, b)
+    out = h @ (p["w2"][b] * p["block_mask"][2:, b]).T
+    out += p["b2"][2:]
+    return _b_head(*out.T, net.model.a_max_cfg)[0]
 
 
 def td_target(target: NetArrays, batch: Batch, gamma: float) -> Array:
@@ -161,13 +184,9 @@ def loss_and_grad(net: NetArrays, batch: Batch, y: Array, cfg: TrainConfig) -> L
     out = h @ (p["w2"] * mask).T
     out += p["b2"]
     o_a, o_c, o_pre, o_beta, o_max = out.T
-    s_max = _sigmoid(o_max)
-    a_max = s_max * (a_max_cfg - lo) + lo
-    beta = _softplus(o_beta)
-    u = o_pre * beta / a_max
-    t = np.tanh(u)
+    B, s_max, beta, u, t = _b_head(o_pre, o_beta, o_max, a_max_cfg)
     A = -cfg.network.a_epsilon - _softplus(o_a)
-    diff = a_max * t - action  # B − a
+    diff = B - action
     q = o_c + A * diff * diff
     err = q - y
     if cfg.loss == "huber":

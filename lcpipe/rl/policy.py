@@ -22,6 +22,7 @@ from lcpipe.config import ScenarioConfig
 from lcpipe.observation import build_observation, spec_fields
 from lcpipe.rl.checkpoint import load_checkpoint
 from lcpipe.rl.config import ExplorationConfig
+from lcpipe.rl.gradients import NetArrays, greedy_actions
 from lcpipe.rl.qnet import QNetwork
 from lcpipe.sim.controllers import Policy as SimPolicy
 from lcpipe.sim.controllers import make_policy
@@ -36,8 +37,9 @@ def linear_schedule(start: float, end: float, duration: int, step: int) -> float
 class ExplorationPolicy:
     """Greedy action plus decaying Gaussian noise, clipped to the action bound."""
 
-    def __init__(self, model: QNetwork, cfg: ExplorationConfig, seed: int = 0) -> None:
-        self.model = model
+    def __init__(self, net: NetArrays, cfg: ExplorationConfig, seed: int = 0) -> None:
+        self.net = net  # the trainer's model, as numpy views (its greedy action in numpy)
+        self.a_max = net.model.a_max_cfg
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
         self.step = 0
@@ -52,12 +54,11 @@ class ExplorationPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Yaw accelerations (n,) float64 [rad/s^2] for observations (n, d)."""
-        with torch.no_grad():
-            b = self.model.greedy(torch.as_tensor(obs, dtype=torch.float32)).double().numpy()
+        b = greedy_actions(self.net, np.asarray(obs, dtype=np.float32)).astype(np.float64)
         std = self.std
         if std > 0.0:
             b = b + self.rng.normal(0.0, std, size=b.shape)
-        return np.clip(b, -self.model.a_max_cfg, self.model.a_max_cfg)
+        return np.clip(b, -self.a_max, self.a_max)
 
 
 class LearnedPolicy:

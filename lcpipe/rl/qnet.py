@@ -84,7 +84,7 @@ class QNetwork(nn.Module):
             slice(2 * hac + k * hb, 2 * hac + (k + 1) * hb) for k in range(3)
         ]
         self.c_units = self._units[1]  # C's hidden units
-        self._b = slice(2 * hac, hidden)  # the three B nets' hidden units
+        self.b_units = slice(2 * hac, hidden)  # the three B nets' hidden units
         self.w1 = nn.Parameter(torch.empty(obs_dim, hidden))
         self.w1_terminal = nn.Parameter(torch.empty(hac))
         self.b1 = nn.Parameter(torch.empty(hidden))
@@ -172,8 +172,9 @@ class QNetwork(nn.Module):
 
     def greedy(self, obs: Tensor) -> Tensor:
         """The greedy action argmax_a Q(s, a) = B(s) [rad/s^2], shape (n,); only B is computed."""
-        h = self._hidden(obs, None, self._b)
-        out_b = F.linear(h, (self.w2[self._b] * self.block_mask[2:, self._b]), self.b2[2:])
+        b = self.b_units
+        h = self._hidden(obs, None, b)
+        out_b = F.linear(h, (self.w2[b] * self.block_mask[2:, b]), self.b2[2:])
         return self._b_head(*out_b.unbind(1))[0]
 
     def value(self, obs: Tensor, terminal: Tensor | None = None) -> Tensor:

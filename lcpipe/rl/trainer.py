@@ -155,7 +155,7 @@ def _train(
     target_flat, _ = flatten_parameters(target)
     net, target_net = NetArrays(model), NetArrays(target)
     optimizer = FlatAdam(flat, grad, lr=cfg.optim.lr, eps=cfg.optim.adam_eps)
-    policy = ExplorationPolicy(model, cfg.exploration, seed=cfg.seed + 1)
+    policy = ExplorationPolicy(net, cfg.exploration, seed=cfg.seed + 1)
     if ckpt is not None:
         try:
             optimizer.load_state_dict(train_state_part(ckpt, "optim"))

@@ -7,7 +7,7 @@ import pytest
 import torch
 import torch.nn.functional as F  # noqa: N812 (the usual alias)
 
-from lcpipe.rl.gradients import NetArrays, loss_and_grad, td_target
+from lcpipe.rl.gradients import NetArrays, greedy_actions, loss_and_grad, td_target
 from lcpipe.rl.optim import flatten_parameters
 from lcpipe.rl.qnet import QNetwork
 from lcpipe.rl.replay import Batch
@@ -99,3 +99,14 @@ def test_td_target_equals_the_torch_value_head(activation: str) -> None:
     c_next = target.value(torch.from_numpy(batch.next_obs), torch.from_numpy(batch.terminated))
     expected = batch.reward + 0.8 * (1.0 - batch.terminated) * c_next.detach().numpy()
     np.testing.assert_allclose(td_target(NetArrays(target), batch, 0.8), expected, rtol=1e-5)
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh"])
+def test_greedy_actions_equal_the_torch_greedy_head(activation: str) -> None:
+    cfg = make_config(network__activation=activation)
+    model = _model(cfg, seed=5)
+    net = NetArrays(model)
+    for n in (1, 17, 64):  # sizes alternate, as agents (policy) and batches (update) do
+        obs = _batch(n, seed=n).obs
+        expected = model.greedy(torch.from_numpy(obs)).detach().numpy()
+        np.testing.assert_allclose(greedy_actions(net, obs), expected, rtol=1e-5, atol=1e-7)

@@ -110,3 +110,20 @@ def test_a_trainer_failure_stops_the_actor_and_leaves_an_incomplete_shard(tmp_pa
     shards = sorted((run_dir / "dataset" / "shards").iterdir())
     assert [p.name for p in shards] == ["shard_00000.incomplete.mcap"]
     assert load_manifest(run_dir / "dataset").shards == []
+
+
+def test_an_online_run_resumes_with_a_new_shard(tmp_path: Path) -> None:
+    from lcpipe.rl.checkpoint import load_checkpoint
+    from lcpipe.rl.run import train_online
+
+    scenario = config.load(ScenarioConfig, None, TINY)
+    sets = ["observation='extended'", "learning_starts=50", "checkpoint_interval=100"]
+    run = tmp_path / "run"
+    train_online(config.load(TrainConfig, None, [*sets, "steps=100"]), scenario, run)
+    report = train_online(
+        config.load(TrainConfig, None, [*sets, "steps=200"]), scenario, run, resume=True
+    )
+    assert report["steps"] == 200 and load_checkpoint(run).step == 200
+    shards = load_manifest(run / "dataset").shards
+    assert [s.shard_index for s in shards] == [0, 1]
+    assert all(s.steps > 100 for s in shards)

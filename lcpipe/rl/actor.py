@@ -118,7 +118,9 @@ def _actor_main(
         remote = _RemotePolicy(conn, collector)
         with OnlineSource(scenario, cfg, run_dir) as source:
             conn.send(("ready",))
-            _, n_steps = conn.recv()
+            command, n_steps = conn.recv()
+            if command == "stop":  # the trainer failed before its warm-up (e.g. resume refused)
+                raise _StopRequestedError
             source.fill(collector, n_steps)
             conn.send(("filled", collector.take()))
             while not remote.last:

@@ -18,6 +18,7 @@ from lcpipe import config
 from lcpipe.cli_common import console, out_console, user_errors
 from lcpipe.cli_dataset import dataset_app
 from lcpipe.config import ScenarioConfig
+from lcpipe.errors import ConfigError
 
 app = typer.Typer(
     help="lcpipe: simulate lane changes, train quadratic-Q controllers, evaluate them.",
@@ -160,7 +161,8 @@ def train(
     from_logs: Annotated[
         list[str] | None,
         typer.Option(
-            "--from-logs", help="dataset folder, glob or URL (repeat for several); offline"
+            "--from-logs",
+            help="dataset folder, glob or URL; more may follow (or repeat the option); offline",
         ),
     ] = None,
     scenario: Annotated[
@@ -171,6 +173,10 @@ def train(
     ] = None,
     resume: Annotated[bool, typer.Option(help="continue the run from its last checkpoint")] = False,
     overrides: SetOpt = None,
+    more_datasets: Annotated[
+        list[str] | None,
+        typer.Argument(help="more datasets after --from-logs: --from-logs A B C reads all three"),
+    ] = None,
 ) -> None:
     """Train the quadratic-Q controller: offline from logged datasets, or online (simulator in the
     loop, every step logged to runs/<name>/dataset/)."""
@@ -186,8 +192,13 @@ def train(
         def on_log(record: dict) -> None:
             bar.update(task, completed=record["step"], lane_changes=f"loss {record['td_loss']:.4f}")
 
+        if more_datasets and not from_logs:
+            raise ConfigError(
+                f"{more_datasets[0]}: dataset arguments are for offline training; "
+                "name them after --from-logs"
+            )
         if from_logs:
-            datasets = [resolve_dataset(d) for d in from_logs]
+            datasets = [resolve_dataset(d) for d in [*from_logs, *(more_datasets or [])]]
             report = train_offline(cfg, datasets, run_dir, resume=resume, on_log=on_log)
         else:
             scn = load_scenario(scenario, [*cfg.online.scenario_overrides(), *(scenario_set or [])])

@@ -1,6 +1,7 @@
 """The commands as a user runs them: simulate → train → evaluate, the pipeline, and bad input."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -160,6 +161,7 @@ def test_checkpoint_with_another_observation_spec_is_refused(trained, tmp_path):
         (["simulate", "--set", "road.lane_widht_m=3.5"], ["road.lane_widht_m", "unknown key"]),
         (["train", "--config", "nope.toml"], ["nope.toml", "not found"]),
         (["train", "--from-logs", "no/such/dataset"], ["no/such/dataset"]),
+        (["train", "no/such/dataset"], ["no/such/dataset", "--from-logs"]),
     ],
 )
 def test_bad_input_gives_one_line_errors(tmp_path, args, fragments):
@@ -201,3 +203,17 @@ def test_a_pointer_file_names_its_checkpoint_and_duplicates_are_evaluated_once(t
     (run / "checkpoints" / "best").write_text("step_0000000020\n")
     policies = resolve_policies([run, run / "checkpoints" / "best"], [])
     assert [p.label for p in policies] == ["run@40", "run@20"]
+
+
+def test_train_from_logs_takes_several_datasets_after_one_flag(trained, tmp_path):
+    dataset, _ = trained
+    copy = tmp_path / "copy"
+    shutil.copytree(dataset, copy)
+    result = invoke(
+        "train", "--from-logs", dataset, copy, "--config",
+        ROOT / "configs/train/extended_offline.toml", "--out", tmp_path / "run",
+        "--set", "steps=10",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    record = json.loads((tmp_path / "run" / "datasets.json").read_text())
+    assert record["datasets"] == [str(dataset), str(copy)]

@@ -1,14 +1,15 @@
 """One TD update's arithmetic — the target, the loss and its gradient — in numpy, by hand.
 
 The nets are tiny (6,605 parameters), so an update is bound by the fixed cost of each array
-operation, not by arithmetic. On the 2-core development machine a torch operation on a batch-size
-vector costs ~5-10 µs and a numpy one ~1 µs, and autograd adds its own bookkeeping; an update
-has ~60 such operations. So the trainer's update is written out here in numpy on zero-copy views
-of the torch parameters and their flat gradient buffer (:func:`lcpipe.rl.optim.flatten_parameters`),
-and Adam then runs on that buffer. ``benchmarks/bench_train.py`` measures it. The torch
-:class:`~lcpipe.rl.qnet.QNetwork` stays the model's definition (inference, checkpoints, the
-policies); ``tests/rl/test_gradients.py`` checks this file's values and every gradient against
-it and autograd.
+operation, not by arithmetic. On the 2-core development machine a torch operation on a
+batch-size vector costs ~3 µs and a numpy one ~1 µs (``benchmarks/bench_ops.py``), and autograd
+adds its own bookkeeping; an update has ~60 such operations. So the trainer's update is written
+out here in numpy on zero-copy views of the torch parameters and their flat gradient buffer
+(:func:`lcpipe.rl.optim.flatten_parameters`), and Adam then runs on that buffer
+(``benchmarks/bench_train.py`` measures it). The torch :class:`~lcpipe.rl.qnet.QNetwork` stays
+the model's definition (inference, checkpoints, the evaluated policies);
+``tests/rl/test_gradients.py`` checks this file's values and every gradient against it and
+autograd.
 
 The loss, for a batch of n transitions with targets y (constants):
 
@@ -121,7 +122,7 @@ class NetArrays:
 
     def activate(self, z: Array) -> Array:
         """h = act(z); ReLU as max(z, 0) against a zero array (against the scalar 0, numpy
-        takes a path ~5× slower here)."""
+        takes a path ~5× slower here: ``benchmarks/bench_ops.py``)."""
         if self.activation != "relu":
             return _ACTIVATIONS[self.activation][0](z)
         zeros = self._zeros.get(z.shape)

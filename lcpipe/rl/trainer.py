@@ -100,7 +100,8 @@ def train(
     starting over a run that already has checkpoints.
 
     ``cfg.threads`` bounds torch's threads and numpy's BLAS pool alike: on a 2-core machine an
-    unbounded OpenBLAS pool made one batch-256 matrix product ~35x slower (3.6 ms vs 0.1 ms).
+    unbounded OpenBLAS pool made a batch-256 matrix product 1.5x slower on a quiet machine and
+    3.5x slower with the other core busy (``benchmarks/bench_ops.py``).
     """
     torch.set_num_threads(cfg.threads)
     with threadpool_limits(limits=cfg.threads, user_api="blas"):

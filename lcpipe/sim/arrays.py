@@ -11,6 +11,6 @@ def clamp(x: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray) -> np.n
 
 
 def indices(mask: np.ndarray) -> np.ndarray:
-    """Indices where a 1-d boolean mask is true: ``np.flatnonzero`` without its overhead (~3 µs
-    less per call)."""
+    """Indices where a 1-d boolean mask is true: ``np.flatnonzero`` without its overhead (0.6
+    instead of 3.0 µs per call, ``benchmarks/bench_ops.py``)."""
     return mask.nonzero()[0]

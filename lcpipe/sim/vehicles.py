@@ -11,7 +11,7 @@ import numpy as np
 from lcpipe.data.schemas import LaneChangeStatus
 
 #: The ``LaneChangeStatus`` values as numpy integers for the step's status checks: numpy compares
-#: an array with an ``IntEnum`` member ~5 µs slower than with a numpy integer.
+#: an array with an ``IntEnum`` member ~6 µs slower than with a numpy integer (bench_ops.py).
 LANE_KEEPING = np.int64(LaneChangeStatus.LANE_KEEPING)
 WAITING_FOR_GAP = np.int64(LaneChangeStatus.WAITING_FOR_GAP)
 CHANGING_LANES = np.int64(LaneChangeStatus.CHANGING_LANES)

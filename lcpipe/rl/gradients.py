@@ -116,8 +116,8 @@ class NetArrays:
         x1[:, d] = 1.0
         if terminal is not None:
             x1[:, d + 1] = terminal
-        width = units.stop - units.start if units.stop is not None else p["w1"].shape[1]
-        z = np.matmul(x1, np.concatenate(rows), out=self.work("z", (n, width)))
+        w = np.concatenate(rows)
+        z = np.matmul(x1, w, out=self.work("z", (n, w.shape[1])))
         return x1, z, self.activate(z)
 
     def activate(self, z: Array) -> Array:

@@ -16,10 +16,10 @@ from lcpipe import config
 from lcpipe.config import ScenarioConfig
 from lcpipe.data.transitions import expand_dataset_paths, load_transitions
 from lcpipe.rl.actor import ActorProcessSource
-from lcpipe.rl.checkpoint import BEST, META_FILE, resolve_checkpoint
 from lcpipe.rl.config import TrainConfig
 from lcpipe.rl.diagnostics import overestimation_report
 from lcpipe.rl.online import OnlineSource
+from lcpipe.rl.selection import best_checkpoint
 from lcpipe.rl.source import ArraySource
 from lcpipe.rl.trainer import CHECKPOINTS, train
 
@@ -94,9 +94,7 @@ def train_online(
     report.update({f"lane changes {k}": v for k, v in counts.lane_changes.items()})
     report["logged dataset"] = str(source.dataset)
     report["checkpoint"] = str(result.checkpoint)
-    best = run_dir / CHECKPOINTS / BEST
-    if best.is_file():
-        step_dir = resolve_checkpoint(best)
-        share = json.loads((step_dir / META_FILE).read_text())["selection"]["completed_share"]
-        report["best checkpoint"] = f"{step_dir} ({100 * share:.1f}% completed in training)"
+    best = best_checkpoint(run_dir / CHECKPOINTS)
+    if best is not None:
+        report["best checkpoint"] = f"{best[0]} ({100 * best[1]:.1f}% completed in training)"
     return report

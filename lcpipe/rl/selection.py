@@ -21,10 +21,20 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from lcpipe.rl.checkpoint import BEST, META_FILE, write_pointer
+from lcpipe.rl.checkpoint import BEST, META_FILE, resolve_checkpoint, write_pointer
 
 MIN_LANE_CHANGES = 20
 SCORED = ("completed", "collided", "truncated")
+
+
+def best_checkpoint(checkpoints_dir: Path) -> tuple[Path, float] | None:
+    """The step folder ``checkpoints/best`` points at and its completed share (None: no best)."""
+    pointer = Path(checkpoints_dir) / BEST
+    if not pointer.is_file():
+        return None
+    step_dir = resolve_checkpoint(pointer)
+    meta = json.loads((step_dir / META_FILE).read_text())
+    return step_dir, float(meta["selection"]["completed_share"])
 
 
 class BestCheckpoint:
@@ -33,13 +43,8 @@ class BestCheckpoint:
     def __init__(self, checkpoints_dir: Path) -> None:
         self.checkpoints_dir = Path(checkpoints_dir)
         self.outcomes: Counter[str] = Counter()
-        self.best_share = -1.0
-        pointer = self.checkpoints_dir / BEST
-        if pointer.is_file():  # resuming: the best so far
-            meta = self.checkpoints_dir / pointer.read_text().strip() / META_FILE
-            if meta.is_file():
-                share = json.loads(meta.read_text()).get("selection", {}).get("completed_share")
-                self.best_share = -1.0 if share is None else float(share)
+        best = best_checkpoint(self.checkpoints_dir)  # resuming: the best so far
+        self.best_share = -1.0 if best is None else best[1]
 
     def record(self, outcome: str) -> None:
         """One lane change that ended with ``outcome``."""

@@ -15,12 +15,13 @@ The two processes run in lockstep, one exchange per simulator step:
 3. the actor finishes step t (integration, MCAP write, pairing) and runs step t + 1 up to its
    action, while the trainer does update t.
 
-So the policy and its noise stream are exactly those of the single-process loop, and the one
-difference is that update t samples a buffer without step t's ~30 transitions (they arrive for
-update t + 1). A step in which no vehicle is changing lanes still makes one exchange (with no
-observations), so trainer step t stays simulator step t. At the end the trainer answers the
-actor's last request (step T + 1) and the actor then logs the closing step, which truncates
-every running manoeuvre, as the single-process source does: the log has that one step more.
+So the policy and its noise stream are exactly those of the single-process loop; what differs is
+that update t samples a buffer without step t's ~20 transitions (they arrive for update t + 1),
+and the lane changes that ended in step t are logged at training step t + 1. A step in which no
+vehicle is changing lanes still makes one exchange (with no observations), so trainer step t
+stays simulator step t. At the end the trainer answers the actor's last request (step T + 1) and
+the actor then logs the closing step, which truncates every running manoeuvre, as the
+single-process source does: the log has that one step more.
 
 An exception in the actor (a full disk, a bug) ends the exchange with the actor's one-line error
 raised in the trainer; an exception in the trainer stops the actor, whose shard writer then
